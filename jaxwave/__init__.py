@@ -1,0 +1,22 @@
+"""jaxwave: differentiable DEM of P and S wave pulses in lightly confined granular columns.
+
+float64 is enabled on import (DESIGN.md §3: at P_c = 0.1 Pa overlaps are ~1e-9 m);
+``precision="f32"`` is a per-run opt-in.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from .contact import hertz_energy, hertz_force  # noqa: E402
+from .material import (Material, effective_modulus, effective_radius,  # noqa: E402
+                       effective_shear_modulus, hertz_collision_time)
+from .scene import Kinematic, Scene, Slab  # noqa: E402
+from .simulate import RunResult, SimulationError, check_timestep, run  # noqa: E402
+
+__all__ = [
+    "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",
+    "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run",
+    "RunResult", "SimulationError", "check_timestep",
+]
+__version__ = "0.1.0"

@@ -1,0 +1,127 @@
+"""Hertz contacts: per-contact energy (the definition), its closed-form gradient,
+optional normal dashpot and optional Mindlin tangential friction.
+
+A contact is described from particle i's side by broadcastable arrays:
+``normal`` n (..., 3), the unit vector from the partner to i; ``overlap``
+delta = R_i + R_j - |r_ij| (m; the wall: R_i - y_i); ``r_eff`` (m) and
+``m_eff`` (kg). The conservative force on i is
+
+    F = -dU/dr_i = (4/3) E_eff sqrt(R_eff) delta^(3/2) n            (eq. 4)
+    U = (2/5) (4/3) E_eff sqrt(R_eff) delta^(5/2)                   (eq. 7)
+
+``tests/test_contact.py`` checks the closed form against ``jax.grad`` of U.
+Powers and square roots are guarded at delta <= 0, so reverse mode through an
+opening or closing contact gives zeros, not NaN.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .material import Material, effective_modulus, effective_shear_modulus
+
+
+def _safe_sqrt(x, touching):
+    return jnp.where(touching, jnp.sqrt(jnp.where(touching, x, 1.0)), 0.0)
+
+
+def hertz_energy(overlap, r_eff, e_eff):
+    """U (J) of a Hertz contact (eq. 7); 0 where ``overlap <= 0``."""
+    touching = overlap > 0
+    d = jnp.where(touching, overlap, 0.0)
+    return (8.0 / 15.0) * e_eff * _safe_sqrt(r_eff, touching) * d * d * _safe_sqrt(d, touching)
+
+
+def hertz_force(overlap, r_eff, e_eff):
+    """|F_ne| (N) of a Hertz contact (eq. 4); 0 where ``overlap <= 0``."""
+    touching = overlap > 0
+    d = jnp.where(touching, overlap, 0.0)
+    return (4.0 / 3.0) * e_eff * _safe_sqrt(r_eff * d, touching) * d
+
+
+def contact_radius(overlap, r_eff):
+    """a = sqrt(R_eff delta) (m); 0 where ``overlap <= 0``."""
+    return _safe_sqrt(r_eff * overlap, overlap > 0)
+
+
+def _tsuji_alpha(e):
+    return (1.2728 - 4.2783 * e + 11.087 * e**2 - 22.348 * e**3
+            + 27.467 * e**4 - 18.022 * e**5 + 4.8218 * e**6)
+
+
+def normal_damping_coefficient(material: Material, overlap, r_eff, m_eff):
+    """eta_n (kg/s) of the normal dashpot F = -eta_n v_n n, as LAMMPS defines it
+    for Hertz contacts (``damping`` viscoelastic, tsuji, coeff_restitution)."""
+    a = contact_radius(overlap, r_eff)
+    k_n = (4.0 / 3.0) * effective_modulus(material) * a   # LAMMPS k_n: F_ne = k_n delta
+    c = material.damping_coefficient
+    if material.damping == "viscoelastic":
+        return c * a * m_eff
+    if material.damping == "tsuji":
+        return _tsuji_alpha(c) * jnp.sqrt(m_eff * k_n)
+    if material.damping == "coeff_restitution":
+        log_e = jnp.log(c)
+        return (-2.0 * jnp.sqrt(5.0 / 6.0) * log_e / jnp.sqrt(jnp.pi**2 + log_e**2)
+                * jnp.sqrt(1.5 * k_n * m_eff))
+    raise ValueError(f"no damping model {material.damping!r}")
+
+
+def normal_force(material: Material, overlap, r_eff, m_eff, normal_speed):
+    """Signed normal force magnitude on i along n (N): Hertz plus dashpot.
+
+    ``normal_speed`` v_n = (v_i - v_j) . n (m/s), positive when separating.
+    As in LAMMPS the dashpot may make the total slightly attractive.
+    """
+    f = hertz_force(overlap, r_eff, effective_modulus(material))
+    if material.damping is None:
+        return f
+    eta = normal_damping_coefficient(material, overlap, r_eff, m_eff)
+    return jnp.where(overlap > 0, f - eta * normal_speed, 0.0)
+
+
+def mindlin_force(material: Material, overlap, r_eff, m_eff, normal, contact_velocity,
+                  normal_force_magnitude, history, dt):
+    """Mindlin tangential force on i (N) and the updated history (m).
+
+    LAMMPS ``tangential mindlin``: k_t = 8 G_eff a; the history xi (the
+    accumulated tangential displacement) is rotated into the current tangent
+    plane (its length kept), then xi += v_t dt; F_t = -k_t xi - eta_t v_t with
+    eta_t = x_gamma_t eta_n; if |F_t| > mu |F_n| the force is capped there and
+    xi is reset to -(F_t + eta_t v_t) / k_t. Contacts that are not touching
+    have zero force and zero history.
+
+    Args:
+      normal: (..., 3) unit vector from the partner to i.
+      contact_velocity: (..., 3) velocity of i's surface relative to the
+        partner's at the contact point, m/s.
+      normal_force_magnitude: (...) the signed normal force of ``normal_force``.
+      history: (..., 3) xi from the previous step.
+    """
+    touching = overlap > 0
+    v_t = contact_velocity - jnp.sum(contact_velocity * normal, -1, keepdims=True) * normal
+    old_len2 = jnp.sum(history * history, -1, keepdims=True)
+    projected = history - jnp.sum(history * normal, -1, keepdims=True) * normal
+    new_len2 = jnp.sum(projected * projected, -1, keepdims=True)
+    keep = new_len2 > 0
+    scale = jnp.where(keep, jnp.sqrt(jnp.where(keep, old_len2, 0.0) / jnp.where(keep, new_len2, 1.0)), 0.0)
+    xi = projected * scale + v_t * dt
+
+    k_t = 8.0 * effective_shear_modulus(material) * contact_radius(overlap, r_eff)
+    if material.damping is None:
+        damping_part = jnp.zeros_like(v_t)
+    else:
+        eta_t = material.tangential_damping * normal_damping_coefficient(material, overlap, r_eff, m_eff)
+        damping_part = eta_t[..., None] * v_t
+    f_t = -k_t[..., None] * xi - damping_part
+
+    f_len2 = jnp.sum(f_t * f_t, -1)
+    cap = material.friction * jnp.abs(normal_force_magnitude)
+    sliding = f_len2 > cap * cap
+    ratio = jnp.where(sliding, cap / jnp.sqrt(jnp.where(sliding, f_len2, 1.0)), 1.0)
+    f_t = f_t * ratio[..., None]
+    k_safe = jnp.where(touching, k_t, 1.0)[..., None]
+    xi = jnp.where(sliding[..., None], -(f_t + damping_part) / k_safe, xi)
+
+    f_t = jnp.where(touching[..., None], f_t, 0.0)
+    xi = jnp.where(touching[..., None], xi, 0.0)
+    return f_t, xi

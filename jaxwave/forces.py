@@ -1,0 +1,153 @@
+"""All contact forces of a scene at one instant, as explicit reductions.
+
+Grain-grain contacts are evaluated over each grain's Dense neighbour row and
+reduced along the row (every pair is seen from both sides, so there is no
+scatter). Wall contacts are per grain. Rigid-body contacts go over the short
+member rows and are scattered onto the few grains they touch. Which terms
+exist (damping, friction and rotation) is decided by the static
+:class:`Terms`, so a frictionless undamped scene compiles to a pure Hertz
+gradient.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .contact import hertz_energy, mindlin_force, normal_force
+from .material import Material, effective_modulus
+
+
+@dataclasses.dataclass(frozen=True)
+class Terms:
+    """The static shape of a scene's step."""
+
+    n_grains: int           # grains (free or driven) come first in the internal order
+    n_bodies: int           # rigid bodies; their members follow the grains
+    wall: bool
+    frictional: bool
+    damped: bool
+
+
+class Contacts(NamedTuple):
+    """Contact forces (N), torques (N m) and per-grain energies (J)."""
+
+    force: jax.Array             # (N, 3) on every particle (members: their share of the body force)
+    torque: jax.Array | None     # (N, 3) with friction
+    history: jax.Array | None    # (n_grains, K, 3) Mindlin xi of the grain rows
+    wall_history: jax.Array | None
+    body_history: jax.Array | None
+    pair_energy: jax.Array | None   # (N,) each contact's U split equally between its two particles
+    wall_energy: jax.Array | None   # (n_grains,)
+    wall_force: jax.Array           # () total normal force of the grains on the wall, N
+
+
+def cross(a, b):
+    """a x b over the last axis (written out: ``jnp.cross`` is slow on CPU)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], -1)
+
+
+def _pair_terms(material, dt, terms, dr, r_i, r_j, m_eff, v_rel, w_i, w_j, history, with_energy):
+    """Force on i (..., 3), torque on i, new history and energy of a batch of
+    contacts given from i's side (``dr = r_i - r_j``)."""
+    dist = jnp.sqrt(jnp.sum(dr * dr, -1))
+    normal = dr / dist[..., None]
+    overlap = r_i + r_j - dist
+    r_eff = r_i * r_j / (r_i + r_j)
+    v_n = jnp.sum(v_rel * normal, -1)
+    f_n = normal_force(material, overlap, r_eff, m_eff, v_n)
+    force = f_n[..., None] * normal
+    torque = new_history = None
+    if terms.frictional:
+        spin = r_i[..., None] * w_i + r_j[..., None] * w_j
+        contact_velocity = v_rel - cross(spin, normal)
+        f_t, new_history = mindlin_force(material, overlap, r_eff, m_eff, normal, contact_velocity,
+                                         f_n, history, dt)
+        force = force + f_t
+        lever = jnp.where(overlap > 0, r_i - 0.5 * overlap, 0.0)
+        torque = -lever[..., None] * cross(normal, f_t)
+    energy = hertz_energy(overlap, r_eff, effective_modulus(material)) if with_energy else None
+    return force, torque, new_history, energy
+
+
+def contact_forces(material: Material, dt, terms: Terms, position, velocity, angular_velocity,
+                   radius, mass, neighbor_idx, history, wall_history, body_idx, body_history,
+                   member_inverse_mass, displacement, with_energy: bool) -> Contacts:
+    """Contact forces on all particles at positions ``position`` (N, 3).
+
+    ``velocity`` is the (half-step) velocity used by dashpots and friction.
+    ``member_inverse_mass`` (M,) is 1 / the mass of each member's body (0 for
+    a kinematic body, whose motion no force changes). Rows: ``neighbor_idx`` (n_grains, K) and ``body_idx``
+    (M, K_b), both padded with ``n_grains``.
+    """
+    n = terms.n_grains
+    dtype = position.dtype
+    far = jnp.asarray([[0.0, -1e6, 0.0]], dtype)
+    gpos = jnp.concatenate([position[:n], far])
+    grad = jnp.concatenate([radius[:n], jnp.zeros((1,), dtype)])
+    gmass = jnp.concatenate([mass[:n], jnp.ones((1,), dtype)])
+    gvel = jnp.concatenate([velocity[:n], jnp.zeros((1, 3), dtype)])
+    gw = (jnp.concatenate([angular_velocity[:n], jnp.zeros((1, 3), dtype)])
+          if terms.frictional else None)
+
+    # Grain rows: gather the partners, reduce along the row.
+    j = neighbor_idx
+    dr = displacement(position[:n, None, :], gpos[j])
+    f, tq, history, u = _pair_terms(
+        material, dt, terms, dr, radius[:n, None], grad[j],
+        1.0 / (1.0 / mass[:n, None] + 1.0 / gmass[j]), velocity[:n, None, :] - gvel[j],
+        angular_velocity[:n, None, :] if terms.frictional else None,
+        gw[j] if terms.frictional else None, history, with_energy)
+    force = jnp.sum(f, 1)
+    torque = jnp.sum(tq, 1) if terms.frictional else None
+    pair_energy = 0.5 * jnp.sum(u, 1) if with_energy else None
+
+    wall_energy = None
+    wall_force = jnp.zeros((), dtype)
+    if terms.wall:
+        y = position[:n, 1]
+        # The wall is the limit R_j, m_j -> inf: R_eff = R_i, m_eff = m_i.
+        overlap = radius[:n] - y
+        r_i = radius[:n]
+        normal = jnp.zeros_like(position[:n]).at[:, 1].set(1.0)
+        v_n = velocity[:n, 1]
+        f_n = normal_force(material, overlap, r_i, mass[:n], v_n)
+        fw = f_n[:, None] * normal
+        if terms.frictional:
+            contact_velocity = velocity[:n] - cross(r_i[:, None] * angular_velocity[:n], normal)
+            f_t, wall_history = mindlin_force(material, overlap, r_i, mass[:n], normal, contact_velocity,
+                                              f_n, wall_history, dt)
+            fw = fw + f_t
+            torque = torque - jnp.where(overlap > 0, r_i, 0.0)[:, None] * cross(normal, f_t)
+        force = force + fw
+        wall_force = jnp.sum(f_n)
+        if with_energy:
+            wall_energy = hertz_energy(overlap, r_i, effective_modulus(material))
+
+    if terms.n_bodies:
+        # Member rows: i is the grain, j the member; members do not spin.
+        k = body_idx
+        members = position[n:]
+        dr_b = displacement(gpos[k], members[:, None, :])
+        fb, tqb, body_history, ub = _pair_terms(
+            material, dt, terms, dr_b, grad[k], radius[n:, None],
+            1.0 / (1.0 / gmass[k] + member_inverse_mass[:, None]), gvel[k] - velocity[n:, None, :],
+            gw[k] if terms.frictional else None,
+            jnp.zeros_like(gw[k]) if terms.frictional else None, body_history, with_energy)
+        flat = k.reshape(-1)
+        on_grains = jax.ops.segment_sum(fb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
+        force = force + on_grains
+        force = jnp.concatenate([force, -jnp.sum(fb, 1)])
+        if terms.frictional:
+            torque = torque + jax.ops.segment_sum(tqb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
+            torque = jnp.concatenate([torque, jnp.zeros_like(members)])
+        if with_energy:
+            half = 0.5 * ub
+            pair_energy = pair_energy + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
+            pair_energy = jnp.concatenate([pair_energy, jnp.sum(half, 1)])
+    return Contacts(force, torque, history, wall_history, body_history, pair_energy, wall_energy, wall_force)

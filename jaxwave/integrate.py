@@ -1,0 +1,374 @@
+"""Velocity Verlet (as LAMMPS ``nve/sphere``) for a scene, as a pure step.
+
+``make_engine(scene, material, dt, ...)`` returns an :class:`Engine`: the
+static layout of the scene (grains first, then rigid-body members), its
+neighbour functions, and the pure functions ``init(material)`` and
+``chunk(state, material, n_records)``. ``chunk`` is a ``lax.scan`` of
+``n_records`` records, ``record_every`` steps each; it is what ``jit``,
+``vmap`` and ``jax.grad`` see. :func:`jaxwave.run` drives it from the host.
+
+One step, with F(t) known from the previous step:
+    v(t + dt/2) = v(t) + dt/2 F(t)/m;  x(t + dt) = x(t) + dt v(t + dt/2)
+    drives and bodies set their members; the neighbour rows update
+    F(t + dt) from x(t + dt) and v(t + dt/2) (dashpots, friction)
+    v(t + dt) = v(t + dt/2) + dt/2 F(t + dt)/m
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .forces import Contacts, Terms, contact_forces
+from .material import Material
+from .neighbors import (BodyPairs, allocate_body_pairs, grain_neighbor_fns, remap_history,
+                        update_body_pairs)
+from .scene import Kinematic, Scene, Slab
+from .space import column_space, wrap
+
+DTYPES = {"f64": jnp.float64, "f32": jnp.float32}
+ERROR_NONE, ERROR_NAN, ERROR_ESCAPED = 0, 1, 2
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Everything that evolves, in the engine's internal particle order.
+
+    position, velocity, force: (N, 3) m, m/s, N. angular_velocity, torque:
+    (N, 3) rad/s, N m (None without friction). history: (n_grains, K, 3) and
+    wall_history (n_grains, 3), body_history (M, K_b, 3): Mindlin
+    displacements, m (None without friction). body_offset, body_velocity:
+    (B, 3) displacement of each rigid body from its start and its velocity;
+    body_force: (B, 3) total force on each body, N. step: steps taken.
+    error: (3,) int32 ``[first bad step or -1, particle, kind]``.
+    """
+
+    position: jax.Array
+    velocity: jax.Array
+    force: jax.Array
+    angular_velocity: jax.Array | None
+    torque: jax.Array | None
+    history: jax.Array | None
+    wall_history: jax.Array | None
+    body_history: jax.Array | None
+    body_offset: jax.Array
+    body_velocity: jax.Array
+    body_force: jax.Array
+    neighbors: object
+    body_pairs: BodyPairs | None
+    step: jax.Array
+    error: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """One record (a time slice); stacked over time by ``lax.scan``."""
+
+    time: jax.Array
+    kinetic_energy: jax.Array
+    rotational_energy: jax.Array
+    pair_energy: jax.Array
+    wall_energy: jax.Array
+    gravitational_energy: jax.Array
+    wall_force: jax.Array        # () normal force of the grains on the wall, N
+    body_force: jax.Array        # (B,) y force of the grains on each rigid body, N
+    position: jax.Array | None = None
+    velocity: jax.Array | None = None
+    angular_velocity: jax.Array | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Engine:
+    """The compiled shape of one scene: see the module docstring."""
+
+    scene: Scene
+    terms: Terms
+    dt: float
+    dtype: object
+    record_every: int
+    trajectory: bool
+    order: np.ndarray            # internal index -> user index
+    cutoff: float
+    skin: float
+    body_reach: float
+    neighbor_fns: object
+    displacement: Callable
+    init: Callable
+    chunk: Callable
+    forces: Callable
+
+
+def _groups_layout(scene: Scene, order):
+    """Per-particle anchors in internal order: anchor 0 = none, g = group g."""
+    group = scene.group[order]
+    prescribed = np.zeros((len(order), 3), bool)
+    for g, spec in enumerate(scene.groups, start=1):
+        axes = [("xyz").index(a) for a in spec.axes]
+        prescribed[np.ix_(group == g, axes)] = True
+    return group, prescribed
+
+
+def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
+                trajectory: bool = False, precision: str = "f64", skin: float | None = None,
+                capacity_multiplier: float = 1.25) -> Engine:
+    """Build the pure step functions of ``scene`` (see module docstring)."""
+    dtype = DTYPES[precision]
+    rigid = scene.rigid_member
+    order = np.argsort(rigid, kind="stable")
+    n_grains = int(np.sum(~rigid))
+    slab_ids = [g for g, s in enumerate(scene.groups, start=1) if isinstance(s, Slab)]
+    body_ids = [g for g, s in enumerate(scene.groups, start=1) if s.rigid]
+    terms = Terms(n_grains=n_grains, n_bodies=len(body_ids), wall=scene.wall,
+                  frictional=material.frictional, damped=material.damping is not None)
+    group, prescribed = _groups_layout(scene, order)
+    radius_np = scene.radius[order]
+    r_max = float(radius_np[:n_grains].max()) if n_grains else float(radius_np.max())
+    skin = 0.1 * 2 * r_max if skin is None else float(skin)
+    cutoff = 2 * r_max + skin
+    body_reach = (float(radius_np[n_grains:].max()) + r_max + skin) if terms.n_bodies else 0.0
+    displacement, shift = column_space(scene.lateral_width)
+    width = scene.lateral_width
+    lo = min(0.0, float(scene.position[:, 1].min()))
+    if width is None:
+        span = np.ptp(scene.position, axis=0) + 2 * cutoff
+        box = np.array([span[0], scene.height - lo, span[2]])
+    else:
+        box = np.array([width, scene.height - lo, width])
+    neighbor_fns = grain_neighbor_fns(displacement, box, cutoff, skin, capacity_multiplier)
+
+    volume = jnp.asarray((4.0 / 3.0) * np.pi * radius_np**3, dtype)
+    radius = jnp.asarray(radius_np, dtype)
+    reference = jnp.asarray(scene.position[order], dtype)
+    group_j = jnp.asarray(group)
+    prescribed_j = jnp.asarray(prescribed)
+    free = jnp.asarray((group == 0)[:, None])
+    body_of_member = np.array([body_ids.index(g) for g in group[n_grains:]], dtype=np.int32)
+    body_index = np.full(len(scene.groups) + 1, -1)
+    for b, g in enumerate(body_ids):
+        body_index[g] = b
+    slab_mass_given = {g: scene.groups[g - 1].mass for g in slab_ids}
+    gravity, gamma = float(scene.gravity), float(scene.background_damping)
+
+    def masses(material):
+        m = material.density * volume
+        for g, given in slab_mass_given.items():
+            members = jnp.asarray(group == g)
+            if given is not None:
+                m = jnp.where(members, given / members.sum(), m)
+        return m
+
+    def body_masses(m):
+        return jax.ops.segment_sum(m[n_grains:], jnp.asarray(body_of_member), num_segments=len(body_ids))
+
+    def member_inverse_mass(m):
+        inv = []
+        for b, g in enumerate(body_ids):
+            inv.append(0.0 if g not in slab_ids else 1.0)
+        inv = jnp.asarray(inv, dtype)[jnp.asarray(body_of_member)]
+        mb = body_masses(m)[jnp.asarray(body_of_member)]
+        return inv / mb
+
+    def anchors(state_offset, state_velocity, t):
+        """Offsets and velocities (G + 1, 3) of every group at time t."""
+        offs, vels = [jnp.zeros(3, dtype)], [jnp.zeros(3, dtype)]
+        for g, spec in enumerate(scene.groups, start=1):
+            if isinstance(spec, Kinematic):
+                d, v = jax.jvp(lambda s: jnp.asarray(spec.displacement(s), dtype), (t,), (jnp.ones_like(t),))
+                offs.append(d)
+                vels.append(v)
+            else:
+                b = body_index[g]
+                offs.append(state_offset[b])
+                vels.append(state_velocity[b])
+        return jnp.stack(offs), jnp.stack(vels)
+
+    def external_force(t):
+        f = []
+        for g in body_ids:
+            spec = scene.groups[g - 1]
+            if isinstance(spec, Slab):
+                value = spec.force(t) if callable(spec.force) else spec.force
+                f.append(jnp.asarray([0.0, value, 0.0], dtype))
+            else:
+                f.append(jnp.zeros(3, dtype))
+        return jnp.stack(f) if f else jnp.zeros((0, 3), dtype)
+
+    def apply_anchors(position, velocity, offs, vels):
+        anchored = wrap(reference + offs[group_j], width)
+        return (jnp.where(prescribed_j, anchored, position),
+                jnp.where(prescribed_j, vels[group_j], velocity))
+
+    def forces(state_like, material, m, with_energy):
+        position, velocity, omega, history, wall_history, body_history, nbr_idx, body_idx = state_like
+        return contact_forces(material, dt, terms, position, velocity, omega, radius, m, nbr_idx,
+                              history, wall_history, body_idx, body_history,
+                              member_inverse_mass(m) if terms.n_bodies else None,
+                              displacement, with_energy)
+
+    def total_force(c: Contacts, velocity, m, t):
+        """Contact + gravity + background damping on particles, and on bodies."""
+        f = c.force
+        if gravity:
+            f = f - (m * gravity)[:, None] * jnp.asarray([0.0, 1.0, 0.0], dtype)
+        if gamma:
+            f = f - jnp.where(free, gamma * m[:, None] * velocity, 0.0)
+        if terms.n_bodies:
+            body_f = jax.ops.segment_sum(f[n_grains:], jnp.asarray(body_of_member),
+                                         num_segments=len(body_ids)) + external_force(t)
+        else:
+            body_f = jnp.zeros((0, 3), dtype)
+        return f, body_f
+
+    slab_mask = jnp.asarray([[0.0, 1.0, 0.0] if g in slab_ids else [0.0, 0.0, 0.0] for g in body_ids],
+                            dtype).reshape(-1, 3)
+
+    def step(state: State, material, m, with_energy):
+        t = (state.step + 1).astype(dtype) * dt
+        inertia = 0.4 * m * radius**2
+        v_half = state.velocity + (0.5 * dt) * state.force / m[:, None]
+        position = shift(state.position, v_half * dt)
+        omega = None
+        if terms.frictional:
+            omega = state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None]
+            omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
+        mb = body_masses(m) if terms.n_bodies else None
+        body_v_half = state.body_velocity + slab_mask * (0.5 * dt) * state.body_force / (
+            mb[:, None] if terms.n_bodies else 1.0)
+        body_offset = state.body_offset + slab_mask * body_v_half * dt
+        offs, vels = anchors(body_offset, body_v_half, t)
+        position, v_half = apply_anchors(position, v_half, offs, vels)
+
+        neighbors = state.neighbors.update(position[:n_grains])
+        history = state.history
+        if terms.frictional:
+            changed = jnp.any(neighbors.idx != state.neighbors.idx)
+            history = jax.lax.cond(changed, lambda h: remap_history(state.neighbors.idx, neighbors.idx, h,
+                                                                    n_grains), lambda h: h, history)
+        body_pairs, body_history = state.body_pairs, state.body_history
+        if terms.n_bodies:
+            body_pairs, rebuilt = update_body_pairs(state.body_pairs, displacement, position[:n_grains],
+                                                    position[n_grains:], body_reach, skin)
+            if terms.frictional:
+                body_history = jax.lax.cond(
+                    rebuilt, lambda h: remap_history(state.body_pairs.idx, body_pairs.idx, h, n_grains),
+                    lambda h: h, body_history)
+        c = forces((position, v_half, omega, history, state.wall_history, body_history, neighbors.idx,
+                    body_pairs.idx if terms.n_bodies else None), material, m, with_energy)
+        f, body_f = total_force(c, v_half, m, t)
+        velocity = v_half + (0.5 * dt) * f / m[:, None]
+        body_velocity = body_v_half + slab_mask * (0.5 * dt) * body_f / (mb[:, None] if terms.n_bodies else 1.0)
+        _, vels = anchors(body_offset, body_velocity, t)
+        position, velocity = apply_anchors(position, velocity, offs, vels)
+        torque = None
+        if terms.frictional:
+            omega = omega + (0.5 * dt) * c.torque / inertia[:, None]
+            omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
+            torque = c.torque
+
+        bad_nan = ~jnp.all(jnp.isfinite(position) & jnp.isfinite(velocity), -1)
+        y = position[:, 1]
+        bad_out = (y > scene.height) | ((y < 0) if terms.wall else False)
+        bad = bad_nan | bad_out
+        first = jnp.argmax(bad)
+        new_error = jnp.stack([state.step + 1, first, jnp.where(bad_nan[first], ERROR_NAN, ERROR_ESCAPED)])
+        error = jnp.where((state.error[0] < 0) & jnp.any(bad), new_error.astype(jnp.int32), state.error)
+
+        new = State(position, velocity, f, omega, torque, c.history, c.wall_history, c.body_history,
+                    body_offset, body_velocity, body_f, neighbors, body_pairs, state.step + 1, error)
+        return new, c
+
+    def record(state: State, c: Contacts, m) -> Record:
+        ke = 0.5 * jnp.sum(m * jnp.sum(state.velocity**2, -1))
+        rke = (0.5 * jnp.sum(0.4 * m * radius**2 * jnp.sum(state.angular_velocity**2, -1))
+               if terms.frictional else jnp.zeros((), dtype))
+        pe = jnp.sum(c.pair_energy)
+        we = jnp.sum(c.wall_energy) if terms.wall else jnp.zeros((), dtype)
+        ge = gravity * jnp.sum(m * state.position[:, 1]) if gravity else jnp.zeros((), dtype)
+        extra = {}
+        if trajectory:
+            extra = dict(position=state.position, velocity=state.velocity,
+                         angular_velocity=(state.angular_velocity if terms.frictional
+                                           else jnp.zeros_like(state.velocity)))
+        body_contact = (jax.ops.segment_sum(c.force[n_grains:, 1], jnp.asarray(body_of_member),
+                                            num_segments=len(body_ids))
+                        if terms.n_bodies else jnp.zeros((0,), dtype))
+        return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
+                      body_contact, **extra)
+
+    def chunk(state: State, material: Material, n_records: int):
+        m = masses(material)
+
+        def one_record(s, _):
+            if record_every > 1:
+                s, _ = jax.lax.scan(lambda s, _: (step(s, material, m, False)[0], None), s, None,
+                                    length=record_every - 1)
+            s, c = step(s, material, m, True)
+            return s, record(s, c, m)
+
+        return jax.lax.scan(one_record, state, None, length=n_records)
+
+    def init(material: Material, neighbors, body_pairs: BodyPairs | None, history=None,
+             wall_history=None, body_history=None) -> tuple[State, Record]:
+        """State at t = 0 (forces evaluated) and its record."""
+        m = masses(material)
+        position = reference
+        velocity = jnp.asarray(scene.velocity[order], dtype)
+        n_b = len(body_ids)
+        zeros_b = jnp.zeros((n_b, 3), dtype)
+        offs, vels = anchors(zeros_b, zeros_b, jnp.zeros((), dtype))
+        # Slabs start with their members' mean velocity along y.
+        body_velocity = zeros_b
+        for b, g in enumerate(body_ids):
+            if g in slab_ids:
+                members = group == g
+                body_velocity = body_velocity.at[b, 1].set(float(scene.velocity[order][members, 1].mean()))
+        offs, vels = anchors(zeros_b, body_velocity, jnp.zeros((), dtype))
+        position, velocity = apply_anchors(position, velocity, offs, vels)
+        omega = None
+        if terms.frictional:
+            omega = jnp.asarray(scene.angular_velocity[order], dtype)
+            omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
+            k = neighbors.idx.shape[1]
+            history = jnp.zeros((n_grains, k, 3), dtype) if history is None else history
+            wall_history = jnp.zeros((n_grains, 3), dtype) if wall_history is None else wall_history
+            if terms.n_bodies:
+                body_history = (jnp.zeros(body_pairs.idx.shape + (3,), dtype)
+                                if body_history is None else body_history)
+        c = forces((position, velocity, omega, history, wall_history, body_history, neighbors.idx,
+                    body_pairs.idx if terms.n_bodies else None), material, m, True)
+        # The initial history is the previous run's, not incremented: keep it.
+        c = c._replace(history=history, wall_history=wall_history, body_history=body_history)
+        f, body_f = total_force(c, velocity, m, jnp.zeros((), dtype))
+        state = State(position, velocity, f, omega, c.torque if terms.frictional else None, c.history,
+                      c.wall_history, c.body_history, zeros_b, body_velocity, body_f, neighbors,
+                      body_pairs, jnp.zeros((), jnp.int32), jnp.asarray([-1, 0, 0], jnp.int32))
+        return state, record(state, c, m)
+
+    return Engine(scene, terms, float(dt), dtype, record_every, trajectory, order, cutoff, skin,
+                  body_reach, neighbor_fns, displacement, init, chunk, forces)
+
+
+def allocate_neighbors(engine: Engine, position, capacity: int | None = None, extra: int = 0):
+    """Allocate the grain rows (host). ``capacity`` forces a row width (rows
+    are rebuilt at the first update and flag overflow if it is too small)."""
+    grains = position[: engine.terms.n_grains]
+    nbrs = engine.neighbor_fns.allocate(grains, extra_capacity=extra)
+    if capacity is not None:
+        nbrs = dataclasses.replace(nbrs, idx=nbrs.idx[:, :capacity], max_occupancy=int(capacity),
+                                   reference_position=grains + 10 * engine.cutoff)
+        nbrs = nbrs.update(grains)
+    return nbrs
+
+
+def allocate_body_rows(engine: Engine, position, pool=None, width=None):
+    if not engine.terms.n_bodies:
+        return None
+    n = engine.terms.n_grains
+    return allocate_body_pairs(engine.displacement, position[:n], position[n:], engine.body_reach,
+                               pool=pool, width=width)

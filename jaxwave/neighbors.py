@@ -1,0 +1,119 @@
+"""Neighbour rows for the grains, and a short pair list for rigid bodies.
+
+Grains use a jax-md Dense neighbour list (one padded row of neighbour ids per
+grain; the pad id is the grain count). The members of rigid bodies (a piston
+of small spheres) are kept out of it: a piston sphere has ~180 neighbours
+within a grain cutoff and would pad every row to that width (DESIGN.md §3).
+Their contacts with grains go through :class:`BodyPairs`, one short row of
+nearby grains per member, rebuilt when anything moved more than half a skin.
+
+jax-md uses its cell list only when every axis holds >= 3 cells; otherwise it
+silently falls back to an O(N^2) candidate search. :func:`neighbor_path` says
+which one a list is on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition
+
+
+def grain_neighbor_fns(displacement, box, cutoff: float, skin: float, capacity_multiplier: float):
+    """jax-md Dense neighbour list of grains within ``cutoff`` (m; includes
+    the skin), rebuilt when a grain has moved more than ``skin / 2``."""
+    return partition.neighbor_list(
+        displacement, jnp.asarray(box), cutoff, dr_threshold=skin,
+        capacity_multiplier=capacity_multiplier, format=partition.NeighborListFormat.Dense)
+
+
+def neighbor_path(neighbors) -> str:
+    """"cell list" or "O(N^2)": the candidate search a jax-md list uses."""
+    return "cell list" if neighbors.cell_list_fn is not None else "O(N^2)"
+
+
+def remap_history(old_idx, new_idx, history, pad: int):
+    """Carry per-slot contact history across a rebuild of the rows.
+
+    For each new slot (i, k) holding partner j, take the history of the old
+    slot of row i that held j (zero if none). ``pad`` is the padding id.
+    Shapes: idx (R, K), history (R, K, 3) -> (R, K_new, 3).
+    """
+    match = (old_idx[:, None, :] == new_idx[:, :, None]) & (new_idx[:, :, None] < pad)
+    return jnp.einsum("rnk,rkd->rnd", match.astype(history.dtype), history)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class BodyPairs:
+    """Rows of grains near each rigid-body member.
+
+    idx: (M, K) grain ids, padded with the grain count. reference_grain /
+    reference_member: positions at the last build (m). overflow: a row or the
+    candidate pool was too small at some build since allocation.
+    """
+
+    idx: jax.Array
+    reference_grain: jax.Array
+    reference_member: jax.Array
+    overflow: jax.Array
+    pool: int = dataclasses.field(metadata=dict(static=True))
+
+
+def _y_gap(grain_y, member_y, reach):
+    lo, hi = jnp.min(member_y) - reach, jnp.max(member_y) + reach
+    return jnp.maximum(lo - grain_y, 0.0) + jnp.maximum(grain_y - hi, 0.0)
+
+
+def _build_body_pairs(displacement, grain, member, reach, pool: int, width: int):
+    n = grain.shape[0]
+    gap = _y_gap(grain[:, 1], member[:, 1], reach)
+    pool = min(pool, n)
+    neg_gap, cand = jax.lax.top_k(-gap, pool)
+    pool_overflow = jnp.sum(gap == 0) > pool
+    dr = displacement(member[:, None, :], grain[cand][None, :, :])
+    d2 = jnp.sum(dr * dr, -1)
+    d2 = jnp.where((neg_gap == 0)[None, :], d2, jnp.inf)
+    width = min(width, pool)
+    neg_d2, slot = jax.lax.top_k(-d2, width)
+    within = -neg_d2 < reach**2
+    row_overflow = jnp.any(jnp.sum(d2 < reach**2, -1) > width)
+    idx = jnp.where(within, cand[slot], n).astype(jnp.int32)
+    return idx, pool_overflow | row_overflow
+
+
+def allocate_body_pairs(displacement, grain, member, reach: float, multiplier: float = 1.5,
+                        pool: int | None = None, width: int | None = None) -> BodyPairs:
+    """Size and build the member rows on the host (numpy counts, no jit)."""
+    g, m = np.asarray(grain), np.asarray(member)
+    gap = np.asarray(_y_gap(jnp.asarray(g[:, 1]), jnp.asarray(m[:, 1]), reach))
+    in_slab = np.flatnonzero(gap == 0)
+    if pool is None:
+        pool = int(np.ceil(max(len(in_slab), 1) * multiplier)) + 8
+    if width is None:
+        dr = np.asarray(displacement(jnp.asarray(m[:, None, :]), jnp.asarray(g[in_slab][None, :, :])))
+        counts = (np.sum(dr * dr, -1) < reach**2).sum(-1) if len(in_slab) else np.zeros(1)
+        width = int(np.ceil(max(counts.max(), 1) * multiplier)) + 2
+    idx, overflow = _build_body_pairs(displacement, jnp.asarray(g), jnp.asarray(m), reach, pool, width)
+    return BodyPairs(idx, jnp.asarray(g), jnp.asarray(m), overflow, min(pool, len(g)))
+
+
+def update_body_pairs(pairs: BodyPairs, displacement, grain, member, reach: float, skin: float):
+    """Rebuild the rows if a grain or a member moved more than ``skin / 2``.
+
+    Returns ``(pairs, rebuilt)``."""
+    def moved(a, b):
+        d = displacement(a, b)
+        return jnp.max(jnp.sum(d * d, -1))
+
+    rebuild = jnp.maximum(moved(grain, pairs.reference_grain),
+                          moved(member, pairs.reference_member)) > (0.5 * skin) ** 2
+
+    def build(p):
+        idx, overflow = _build_body_pairs(displacement, grain, member, reach, p.pool, p.idx.shape[1])
+        return BodyPairs(idx, grain, member, p.overflow | overflow, p.pool)
+
+    return jax.lax.cond(rebuild, build, lambda p: p, pairs), rebuild

@@ -1,0 +1,230 @@
+"""``run``: a scene through time, in jitted ``lax.scan`` chunks driven from the host.
+
+After each chunk the host checks the neighbour rows: on overflow it
+reallocates them (larger) and re-runs that chunk from its start, so no
+returned number was computed on an overflowed list. A NaN, or a grain that
+left the domain (below the wall, above ``scene.height``), raises
+:class:`SimulationError` naming the step and the grain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time as _time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from .integrate import (DTYPES, ERROR_NAN, Engine, State, allocate_body_rows, allocate_neighbors,
+                        make_engine)
+from .material import Material, hertz_collision_time
+from .neighbors import neighbor_path, remap_history
+from .scene import Scene
+
+# dt must resolve a collision: at least this many steps per Hertz contact.
+STEPS_PER_COLLISION = 10
+
+
+class SimulationError(RuntimeError):
+    """A run produced a NaN or lost a grain; ``step`` and ``particle`` say where."""
+
+    def __init__(self, message, step: int, particle: int, kind: str):
+        super().__init__(message)
+        self.step, self.particle, self.kind = step, particle, kind
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RunResult:
+    """Records of a run (numpy, user particle order) and its final state.
+
+    time (T,) s; kinetic_energy, rotational_energy, pair_energy, wall_energy,
+    gravitational_energy (T,) J; wall_force (T,) N (grains on the wall);
+    body_force (T, B) N (grains on each rigid body, along y). With
+    ``trajectory=True``: position, velocity, angular_velocity (T, N, 3).
+    Record 0 is the initial state. ``scene``: the final state as a Scene (to
+    continue a run); ``state``: the engine state (internal order).
+    """
+
+    time: np.ndarray
+    kinetic_energy: np.ndarray
+    rotational_energy: np.ndarray
+    pair_energy: np.ndarray
+    wall_energy: np.ndarray
+    gravitational_energy: np.ndarray
+    wall_force: np.ndarray
+    body_force: np.ndarray
+    position: np.ndarray | None
+    velocity: np.ndarray | None
+    angular_velocity: np.ndarray | None
+    scene: Scene
+    state: State
+    n_steps: int
+    wall_seconds: float
+    neighbor_path: str
+    reallocations: int
+
+    @property
+    def total_energy(self) -> np.ndarray:
+        """Kinetic + rotational + pair + wall + gravitational energy, J."""
+        return (self.kinetic_energy + self.rotational_energy + self.pair_energy + self.wall_energy
+                + self.gravitational_energy)
+
+    @property
+    def particle_steps_per_second(self) -> float:
+        return self.scene.n_particles * self.n_steps / self.wall_seconds
+
+
+def check_timestep(scene: Scene, material: Material, dt: float, impact_speed: float | None = None):
+    """Refuse ``dt`` above t_c / 10 (eq. 1) for the smallest free grain.
+
+    ``impact_speed`` (m/s) defaults to the largest of 1 m/s, twice the
+    fastest initial grain and the free-fall speed over the scene height.
+    """
+    if not dt > 0:
+        raise ValueError(f"dt must be > 0 s, got {dt}")
+    grains = ~scene.rigid_member
+    radius = scene.radius[grains] if grains.any() else scene.radius
+    if impact_speed is None:
+        impact_speed = max(1.0, 2.0 * float(np.linalg.norm(scene.velocity, axis=1).max()),
+                           float(np.sqrt(2.0 * scene.gravity * scene.height)))
+    t_c = float(hertz_collision_time(material, 2.0 * radius.min(), impact_speed))
+    if dt > t_c / STEPS_PER_COLLISION:
+        raise ValueError(
+            f"dt must be <= t_c/{STEPS_PER_COLLISION} = {t_c / STEPS_PER_COLLISION:.3g} s (Hertz collision time "
+            f"t_c = {t_c:.3g} s for d = {2 * radius.min():.3g} m at {impact_speed:.3g} m/s), got {dt}")
+    return t_c
+
+
+def _chunk_plan(n_records: int, records_per_chunk: int):
+    sizes = [records_per_chunk] * (n_records // records_per_chunk)
+    if n_records % records_per_chunk:
+        sizes.append(n_records % records_per_chunk)
+    return sizes
+
+
+def _overflowed(state: State) -> tuple[bool, bool]:
+    grains = bool(state.neighbors.did_buffer_overflow)
+    bodies = bool(state.body_pairs.overflow) if state.body_pairs is not None else False
+    return grains, bodies
+
+
+def _grow(engine: Engine, state: State, grains: bool, bodies: bool) -> State:
+    """The same state with larger neighbour rows (history carried over)."""
+    changes = {}
+    if grains:
+        old = state.neighbors
+        nbrs = allocate_neighbors(engine, state.position, extra=max(8, old.idx.shape[1] // 2))
+        changes["neighbors"] = nbrs
+        if state.history is not None:
+            changes["history"] = remap_history(old.idx, nbrs.idx, state.history, engine.terms.n_grains)
+    if bodies:
+        old = state.body_pairs
+        pairs = allocate_body_rows(engine, state.position, pool=2 * old.pool, width=2 * old.idx.shape[1])
+        changes["body_pairs"] = pairs
+        if state.body_history is not None:
+            changes["body_history"] = remap_history(old.idx, pairs.idx, state.body_history,
+                                                    engine.terms.n_grains)
+    return dataclasses.replace(state, **changes)
+
+
+def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
+        trajectory: bool = False, precision: str = "f64", skin: float | None = None,
+        neighbor_capacity: int | None = None, chunk_steps: int = 2000,
+        impact_speed: float | None = None, progress: bool | None = None) -> RunResult:
+    """Integrate ``scene`` for ``n_steps`` steps of ``dt`` (s).
+
+    Args:
+      record_every: steps between records (``n_steps`` must be a multiple).
+      trajectory: also record positions and velocities (T, N, 3).
+      precision: "f64" (default) or "f32" (faster, see DESIGN.md §3).
+      skin: neighbour skin, m (default 0.2 max radius); rows are rebuilt when
+        a grain moved more than skin / 2.
+      neighbor_capacity: force the initial row width (overflow is recovered).
+      chunk_steps: steps per jitted chunk (between host checks).
+      impact_speed: for the timestep check, m/s (see :func:`check_timestep`).
+      progress: a progress bar over the chunks (default: runs over 1e8
+        particle-steps).
+    """
+    if precision not in DTYPES:
+        raise ValueError(f"precision must be one of {tuple(DTYPES)}, got {precision!r}")
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
+        raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
+    if not isinstance(record_every, (int, np.integer)) or record_every < 1:
+        raise ValueError(f"record_every must be a positive integer, got {record_every!r}")
+    if n_steps % record_every:
+        raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
+    if skin is not None and not skin > 0:
+        raise ValueError(f"skin must be > 0 m, got {skin}")
+    check_timestep(scene, material, dt, impact_speed)
+
+    engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
+                         precision=precision, skin=skin)
+    material = material.astype(engine.dtype)
+    position0 = jnp.asarray(scene.position[engine.order], engine.dtype)
+    start = _time.perf_counter()
+    nbrs = allocate_neighbors(engine, position0, capacity=neighbor_capacity)
+    pairs = allocate_body_rows(engine, position0)
+    reallocations = 0
+    init = jax.jit(engine.init)
+    while True:
+        state, first = init(material, nbrs, pairs)
+        grains, bodies = _overflowed(state)
+        if not (grains or bodies):
+            break
+        reallocations += 1
+        state = _grow(engine, state, grains, bodies)
+        nbrs, pairs = state.neighbors, state.body_pairs
+
+    chunk = jax.jit(engine.chunk, static_argnames="n_records")
+    records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[None], first)]
+    if progress is None:
+        progress = scene.n_particles * n_steps > 1e8
+    bar = tqdm(total=n_steps, unit="step", disable=not progress, leave=False)
+    for n_records in _chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)):
+        while True:
+            new_state, rec = chunk(state, material, n_records=n_records)
+            grains, bodies = _overflowed(new_state)
+            if not (grains or bodies):
+                break
+            reallocations += 1
+            state = _grow(engine, state, grains, bodies)
+        state = new_state
+        _raise_on_error(state, engine)
+        records.append(jax.tree_util.tree_map(np.asarray, rec))
+        bar.update(n_records * record_every)
+    bar.close()
+    jax.block_until_ready(state.position)
+    wall = _time.perf_counter() - start
+    return _result(engine, state, records, n_steps, wall, reallocations)
+
+
+def _raise_on_error(state: State, engine: Engine):
+    step, particle, kind = (int(v) for v in np.asarray(state.error))
+    if step < 0:
+        return
+    user = int(engine.order[particle])
+    what = "a non-finite position or velocity" if kind == ERROR_NAN else "left the domain"
+    where = (f"y must stay in [0, {engine.scene.height:.4g}] m" if engine.scene.wall
+             else f"y must stay below {engine.scene.height:.4g} m")
+    raise SimulationError(f"particle {user} {what} at step {step} (t = {step * engine.dt:.6g} s; {where}). "
+                          "Check dt, overlaps and drive amplitudes.", step, user, what)
+
+
+def _result(engine: Engine, state: State, records, n_steps, wall, reallocations) -> RunResult:
+    rec = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *records)
+    inverse = np.argsort(engine.order)
+    per_particle = {}
+    for name in ("position", "velocity", "angular_velocity"):
+        value = getattr(rec, name)
+        per_particle[name] = None if value is None else value[:, inverse]
+    final = np.asarray(state.position, np.float64)[inverse]
+    final_v = np.asarray(state.velocity, np.float64)[inverse]
+    omega = (np.asarray(state.angular_velocity, np.float64)[inverse]
+             if state.angular_velocity is not None else None)
+    scene = dataclasses.replace(engine.scene, position=final, velocity=final_v, angular_velocity=omega)
+    return RunResult(rec.time, rec.kinetic_energy, rec.rotational_energy, rec.pair_energy,
+                     rec.wall_energy, rec.gravitational_energy, rec.wall_force, rec.body_force,
+                     per_particle["position"], per_particle["velocity"], per_particle["angular_velocity"],
+                     scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations)
