@@ -51,14 +51,21 @@ def _tsuji_alpha(e):
 
 def normal_damping_coefficient(material: Material, overlap, r_eff, m_eff):
     """eta_n (kg/s) of the normal dashpot F = -eta_n v_n n, as LAMMPS defines it
-    for Hertz contacts (``damping`` viscoelastic, tsuji, coeff_restitution)."""
+    for Hertz contacts, with k_n = (4/3) E_eff a:
+
+      viscoelastic:       eta_n = c a m_eff
+      tsuji:              eta_n = sqrt(2) alpha(e) sqrt(m_eff k_n)  (alpha: Marshall's fit;
+                          the sqrt(2) is current LAMMPS; releases before 2026 omit it
+                          and then a requested e = 0.8 rebounds at 0.85)
+      coeff_restitution:  eta_n = -2 sqrt(5/6) ln(e) / sqrt(pi^2 + ln^2 e) sqrt(3/2 k_n m_eff)
+    """
     a = contact_radius(overlap, r_eff)
     k_n = (4.0 / 3.0) * effective_modulus(material) * a   # LAMMPS k_n: F_ne = k_n delta
     c = material.damping_coefficient
     if material.damping == "viscoelastic":
         return c * a * m_eff
     if material.damping == "tsuji":
-        return _tsuji_alpha(c) * jnp.sqrt(m_eff * k_n)
+        return jnp.sqrt(2.0) * _tsuji_alpha(c) * jnp.sqrt(m_eff * k_n)
     if material.damping == "coeff_restitution":
         log_e = jnp.log(c)
         return (-2.0 * jnp.sqrt(5.0 / 6.0) * log_e / jnp.sqrt(jnp.pi**2 + log_e**2)

@@ -25,8 +25,8 @@ import numpy as np
 
 from .forces import Contacts, Terms, contact_forces
 from .material import Material
-from .neighbors import (BodyPairs, allocate_body_pairs, grain_neighbor_fns, remap_history,
-                        update_body_pairs)
+from .neighbors import (BodyPairs, GrainRows, allocate_body_pairs, allocate_grain_rows,
+                        grain_neighbor_fns, remap_history, update_body_pairs, update_grain_rows)
 from .scene import Kinematic, Scene, Slab
 from .space import column_space, wrap
 
@@ -59,7 +59,7 @@ class State:
     body_offset: jax.Array
     body_velocity: jax.Array
     body_force: jax.Array
-    neighbors: object
+    neighbors: GrainRows
     body_pairs: BodyPairs | None
     step: jax.Array
     error: jax.Array
@@ -98,6 +98,7 @@ class Engine:
     skin: float
     body_reach: float
     neighbor_fns: object
+    radius: jax.Array
     displacement: Callable
     init: Callable
     chunk: Callable
@@ -200,6 +201,8 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
         return jnp.stack(f) if f else jnp.zeros((0, 3), dtype)
 
     def apply_anchors(position, velocity, offs, vels):
+        if not scene.groups:
+            return position, velocity
         anchored = wrap(reference + offs[group_j], width)
         return (jnp.where(prescribed_j, anchored, position),
                 jnp.where(prescribed_j, vels[group_j], velocity))
@@ -244,11 +247,11 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
         offs, vels = anchors(body_offset, body_v_half, t)
         position, v_half = apply_anchors(position, v_half, offs, vels)
 
-        neighbors = state.neighbors.update(position[:n_grains])
+        neighbors, rebuilt = update_grain_rows(state.neighbors, position[:n_grains], radius[:n_grains],
+                                               skin, displacement)
         history = state.history
         if terms.frictional:
-            changed = jnp.any(neighbors.idx != state.neighbors.idx)
-            history = jax.lax.cond(changed, lambda h: remap_history(state.neighbors.idx, neighbors.idx, h,
+            history = jax.lax.cond(rebuilt, lambda h: remap_history(state.neighbors.idx, neighbors.idx, h,
                                                                     n_grains), lambda h: h, history)
         body_pairs, body_history = state.body_pairs, state.body_history
         if terms.n_bodies:
@@ -271,12 +274,13 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
             omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
             torque = c.torque
 
-        bad_nan = ~jnp.all(jnp.isfinite(position) & jnp.isfinite(velocity), -1)
+        # A NaN anywhere reaches y within a step (forces couple the axes); a
+        # comparison with NaN is False, so one test catches both faults.
         y = position[:, 1]
-        bad_out = (y > scene.height) | ((y < 0) if terms.wall else False)
-        bad = bad_nan | bad_out
+        bad = ~((y <= scene.height) & ((y >= 0) if terms.wall else True))
         first = jnp.argmax(bad)
-        new_error = jnp.stack([state.step + 1, first, jnp.where(bad_nan[first], ERROR_NAN, ERROR_ESCAPED)])
+        kind = jnp.where(jnp.isnan(y[first]), ERROR_NAN, ERROR_ESCAPED)
+        new_error = jnp.stack([state.step + 1, first, kind])
         error = jnp.where((state.error[0] < 0) & jnp.any(bad), new_error.astype(jnp.int32), state.error)
 
         new = State(position, velocity, f, omega, torque, c.history, c.wall_history, c.body_history,
@@ -351,19 +355,15 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
         return state, record(state, c, m)
 
     return Engine(scene, terms, float(dt), dtype, record_every, trajectory, order, cutoff, skin,
-                  body_reach, neighbor_fns, displacement, init, chunk, forces)
+                  body_reach, neighbor_fns, radius, displacement, init, chunk, forces)
 
 
-def allocate_neighbors(engine: Engine, position, capacity: int | None = None, extra: int = 0):
-    """Allocate the grain rows (host). ``capacity`` forces a row width (rows
-    are rebuilt at the first update and flag overflow if it is too small)."""
-    grains = position[: engine.terms.n_grains]
-    nbrs = engine.neighbor_fns.allocate(grains, extra_capacity=extra)
-    if capacity is not None:
-        nbrs = dataclasses.replace(nbrs, idx=nbrs.idx[:, :capacity], max_occupancy=int(capacity),
-                                   reference_position=grains + 10 * engine.cutoff)
-        nbrs = nbrs.update(grains)
-    return nbrs
+def allocate_neighbors(engine: Engine, position, capacity: int | None = None, extra: int = 0) -> GrainRows:
+    """Allocate the grain rows (host). ``capacity`` forces the row width; a
+    width that is too small flags overflow (and the run reallocates)."""
+    n = engine.terms.n_grains
+    return allocate_grain_rows(engine.neighbor_fns, position[:n], engine.radius[:n], engine.skin,
+                               engine.displacement, width=capacity, extra=extra)
 
 
 def allocate_body_rows(engine: Engine, position, pool=None, width=None):

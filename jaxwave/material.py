@@ -22,10 +22,10 @@ import numpy as np
 DAMPING_MODELS = (None, "viscoelastic", "tsuji", "coeff_restitution")
 
 
-def _is_concrete(x) -> bool:
-    return isinstance(x, (numbers.Number, np.ndarray, np.generic)) or (
-        isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)
-    )
+def _is_user_value(x) -> bool:
+    """Python or numpy numbers are validated; jax arrays (cast materials,
+    tracers, and the Material-shaped gradients of ``jax.grad``) are not."""
+    return isinstance(x, (numbers.Number, np.ndarray, np.generic))
 
 
 @jax.tree_util.register_dataclass
@@ -78,7 +78,7 @@ class Material:
             checks.append(("damping_coefficient", self.damping_coefficient, lambda v: 0 < v <= 1,
                            f"a restitution coefficient in (0, 1] for {self.damping} damping"))
         for name, value, ok, valid in checks:
-            if _is_concrete(value):
+            if _is_user_value(value):
                 v = float(np.asarray(value))
                 if not np.isfinite(v) or not ok(v):
                     raise ValueError(f"{name} must be {valid}, got {v}")
@@ -87,11 +87,12 @@ class Material:
     def frictional(self) -> bool:
         """Whether the tangential (Mindlin) model and rotation are compiled in.
 
-        Decided from the concrete value: a traced friction counts as frictional.
+        Decided from a user value; a jax array (traced or cast) counts as
+        frictional unless it is concretely zero.
         """
-        if _is_concrete(self.friction):
-            return float(np.asarray(self.friction)) > 0.0
-        return True
+        if isinstance(self.friction, jax.core.Tracer):
+            return True
+        return float(np.asarray(self.friction)) > 0.0
 
     def astype(self, dtype) -> "Material":
         """The same material with its numeric fields as ``dtype`` arrays."""

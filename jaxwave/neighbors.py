@@ -30,9 +30,72 @@ def grain_neighbor_fns(displacement, box, cutoff: float, skin: float, capacity_m
         capacity_multiplier=capacity_multiplier, format=partition.NeighborListFormat.Dense)
 
 
-def neighbor_path(neighbors) -> str:
-    """"cell list" or "O(N^2)": the candidate search a jax-md list uses."""
-    return "cell list" if neighbors.cell_list_fn is not None else "O(N^2)"
+def neighbor_path(rows: "GrainRows") -> str:
+    """"cell list" or "O(N^2)": the candidate search the jax-md list uses."""
+    return "cell list" if rows.neighbors.cell_list_fn is not None else "O(N^2)"
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class GrainRows:
+    """The rows the force kernel walks.
+
+    jax-md's list holds every grain within the global cutoff 2 r_max + skin;
+    at each of its rebuilds the rows are compacted to the partners within
+    the pair's own reach R_i + R_j + skin (a polydisperse bed has ~14 such
+    partners where the global cutoff holds ~22), so the kernel's rows are
+    narrower. idx: (n_grains, K) padded with n_grains. overflow: a row was
+    too narrow at some rebuild since allocation.
+    """
+
+    idx: jax.Array
+    neighbors: partition.NeighborList
+    overflow: jax.Array
+
+    @property
+    def did_overflow(self):
+        return self.overflow | self.neighbors.did_buffer_overflow
+
+
+def _compact(neighbors, position, radius, skin, displacement, width: int):
+    n = position.shape[0]
+    j = neighbors.idx
+    valid = j < n
+    jj = jnp.where(valid, j, 0)
+    dr = displacement(position[:, None, :], position[jj])
+    reach = radius[:, None] + radius[jj] + skin
+    near = valid & (jnp.sum(dr * dr, -1) < reach * reach)
+    # Stable sort puts the near partners first, in their jax-md order.
+    order = jnp.argsort(~near, axis=1, stable=True)[:, :width]
+    idx = jnp.where(jnp.take_along_axis(near, order, 1), jnp.take_along_axis(j, order, 1), n)
+    return idx.astype(jnp.int32), jnp.any(jnp.sum(near, 1) > width)
+
+
+def allocate_grain_rows(fns, position, radius, skin: float, displacement, width: int | None = None,
+                        extra: int = 0, multiplier: float = 1.25) -> GrainRows:
+    """Allocate on the host; ``width`` forces the row width (else sized from
+    the current rows with ``multiplier``)."""
+    neighbors = fns.allocate(position, extra_capacity=extra)
+    if width is None:
+        probe, _ = _compact(neighbors, position, radius, skin, displacement, neighbors.idx.shape[1])
+        width = int(np.ceil(max(int(jnp.max(jnp.sum(probe < position.shape[0], 1))), 1) * multiplier)) + extra
+    width = max(1, min(int(width), neighbors.idx.shape[1]))
+    idx, overflow = _compact(neighbors, position, radius, skin, displacement, width)
+    return GrainRows(idx, neighbors, overflow)
+
+
+def update_grain_rows(rows: GrainRows, position, radius, skin: float, displacement):
+    """Rebuild (jax-md update, then compaction) once a grain moved more than
+    ``skin / 2`` since the last build. Returns ``(rows, rebuilt)``."""
+    d = displacement(position, rows.neighbors.reference_position)
+    rebuild = jnp.max(jnp.sum(d * d, -1)) > (0.5 * skin) ** 2
+
+    def build(r):
+        neighbors = r.neighbors.update(position)
+        idx, overflow = _compact(neighbors, position, radius, skin, displacement, r.idx.shape[1])
+        return GrainRows(idx, neighbors, r.overflow | overflow)
+
+    return jax.lax.cond(rebuild, build, lambda r: r, rows), rebuild
 
 
 def remap_history(old_idx, new_idx, history, pad: int):

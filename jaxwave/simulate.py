@@ -105,7 +105,7 @@ def _chunk_plan(n_records: int, records_per_chunk: int):
 
 
 def _overflowed(state: State) -> tuple[bool, bool]:
-    grains = bool(state.neighbors.did_buffer_overflow)
+    grains = bool(state.neighbors.did_overflow)
     bodies = bool(state.body_pairs.overflow) if state.body_pairs is not None else False
     return grains, bodies
 
@@ -115,7 +115,7 @@ def _grow(engine: Engine, state: State, grains: bool, bodies: bool) -> State:
     changes = {}
     if grains:
         old = state.neighbors
-        nbrs = allocate_neighbors(engine, state.position, extra=max(8, old.idx.shape[1] // 2))
+        nbrs = allocate_neighbors(engine, state.position, extra=max(4, old.idx.shape[1] // 2))
         changes["neighbors"] = nbrs
         if state.history is not None:
             changes["history"] = remap_history(old.idx, nbrs.idx, state.history, engine.terms.n_grains)

@@ -23,14 +23,14 @@ def column_space(lateral_width: float | None):
       minimum-image vector from b to a; ``shift(r, dr)`` moves and wraps.
     """
     if lateral_width is None:
-        return (lambda ra, rb, **unused: ra - rb), (lambda r, dr: r + dr)
+        return (lambda ra, rb, **unused: ra - rb), (lambda r, dr, **unused: r + dr)
 
     def displacement(ra, rb, **unused):  # jax-md passes keyword arguments
         dr = ra - rb
         periodic = jnp.asarray([1.0, 0.0, 1.0], dr.dtype)
         return dr - periodic * lateral_width * jnp.round(dr / lateral_width)
 
-    def shift(r, dr):
+    def shift(r, dr, **unused):
         return wrap(r + dr, lateral_width)
 
     return displacement, shift

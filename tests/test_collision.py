@@ -1,0 +1,71 @@
+"""Binary collisions against analytic Hertz contact (paper eq. 1)."""
+
+import numpy as np
+import pytest
+
+import jaxwave as jw
+
+R = 0.01
+
+
+def _contact_window(t, gap):
+    """Duration (s) of the interval where ``gap`` < 0, with linear
+    interpolation of both crossings."""
+    inside = np.flatnonzero(gap < 0)
+    a, b = inside[0], inside[-1]
+    t_in = t[a - 1] + (t[a] - t[a - 1]) * gap[a - 1] / (gap[a - 1] - gap[a])
+    t_out = t[b] + (t[b + 1] - t[b]) * gap[b] / (gap[b] - gap[b + 1])
+    return t_out - t_in
+
+
+def _head_on(material, v0, n_tc=1.4, steps_per_tc=400):
+    t_c = float(jw.hertz_collision_time(material, 2 * R, v0))
+    dt = t_c / steps_per_tc
+    gap0 = 0.05 * v0 * t_c
+    pos = np.array([[0.0, 0.0, 0.0], [2 * R + gap0, 0.0, 0.0]])
+    vel = np.array([[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
+    n = int(n_tc * steps_per_tc)
+    res = jw.run(jw.Scene(pos, np.full(2, R), vel), material, dt, n, trajectory=True)
+    gap = res.position[:, 1, 0] - res.position[:, 0, 0] - 2 * R
+    rel_out = res.velocity[-1, 1, 0] - res.velocity[-1, 0, 0]
+    return t_c, _contact_window(res.time, gap), rel_out / v0, res
+
+
+@pytest.mark.parametrize("v0", [0.1, 1.0, 10.0])
+def test_head_on_contact_duration_is_eq1_and_elastic(material, v0):
+    t_c, duration, e, res = _head_on(material, v0)
+    assert duration == pytest.approx(t_c, rel=0.01)
+    assert e >= 0.999
+    # Energy: the only loss is Verlet's O(dt^2) wobble during contact.
+    te = res.total_energy
+    assert np.ptp(te) / te[0] < 1e-4
+
+
+@pytest.mark.parametrize("model, e_req", [("coeff_restitution", 0.9), ("coeff_restitution", 0.5),
+                                          ("tsuji", 0.8)])
+def test_damped_restitution_matches_the_requested_one(model, e_req):
+    mat = jw.Material(2.1e10, 0.25, 3200.0, damping=model, damping_coefficient=e_req)
+    _, _, e, _ = _head_on(mat, 1.0, n_tc=1.6)
+    assert e == pytest.approx(e_req, rel=0.02)
+
+
+def test_sphere_dropped_on_the_wall_bounces_as_hertz_predicts(material):
+    """Wall: R_eff = R, m_eff = m. Free fall from h, Hertz contact, back to h."""
+    g, h = 9.81, 0.01
+    v0 = np.sqrt(2 * g * h)
+    m = material.density * 4 / 3 * np.pi * R**3
+    e_eff = float(jw.effective_modulus(material))
+    k = (4 / 3) * e_eff * np.sqrt(R)
+    delta_max = (2.5 * m * v0**2 / (2 * k)) ** 0.4          # (15 m v^2 / (16 E sqrt R))^(2/5)
+    duration = 2.94325 * delta_max / v0
+    dt = duration / 400
+    t_fall = np.sqrt(2 * h / g)
+    n = int(round((2.2 * t_fall) / dt))
+    scene = jw.Scene(np.array([[0.0, R + h, 0.0]]), np.array([R]), wall=True, gravity=g)
+    res = jw.run(scene, material, dt, n, trajectory=True)
+    y = res.position[:, 0, 1]
+    gap = y - R
+    assert _contact_window(res.time, gap) == pytest.approx(duration, rel=0.01)
+    assert (R - y.min()) == pytest.approx(delta_max, rel=0.01)
+    after = res.time > t_fall + duration
+    assert y[after].max() - R == pytest.approx(h, rel=1e-3)
