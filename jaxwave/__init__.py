@@ -4,9 +4,13 @@ float64 is enabled on import (DESIGN.md §3: at P_c = 0.1 Pa overlaps are ~1e-9 
 ``precision="f32"`` is a per-run opt-in.
 """
 
+import warnings
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# jax-md's O(N^2) neighbour search scatters int64 ids into int32 (its code, harmless).
+warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
 
 from .contact import hertz_energy, hertz_force  # noqa: E402
 from .material import (Material, effective_modulus, effective_radius,  # noqa: E402

@@ -56,12 +56,13 @@ def _pair_terms(material, dt, terms, dr, r_i, r_j, m_eff, v_rel, w_i, w_j, histo
     """Force on i (..., 3), torque on i, new history and energy of a batch of
     contacts given from i's side (``dr = r_i - r_j``)."""
     dist = jnp.sqrt(jnp.sum(dr * dr, -1))
-    normal = dr / dist[..., None]
+    inv_dist = 1.0 / dist
+    normal = dr * inv_dist[..., None]
     overlap = r_i + r_j - dist
     r_eff = r_i * r_j / (r_i + r_j)
-    v_n = jnp.sum(v_rel * normal, -1)
+    v_n = jnp.sum(v_rel * normal, -1) if terms.damped else None
     f_n = normal_force(material, overlap, r_eff, m_eff, v_n)
-    force = f_n[..., None] * normal
+    force = (f_n * inv_dist)[..., None] * dr
     torque = new_history = None
     if terms.frictional:
         spin = r_i[..., None] * w_i + r_j[..., None] * w_j

@@ -4,18 +4,9 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
+from jaxwave.demo import contact_duration
 
 R = 0.01
-
-
-def _contact_window(t, gap):
-    """Duration (s) of the interval where ``gap`` < 0, with linear
-    interpolation of both crossings."""
-    inside = np.flatnonzero(gap < 0)
-    a, b = inside[0], inside[-1]
-    t_in = t[a - 1] + (t[a] - t[a - 1]) * gap[a - 1] / (gap[a - 1] - gap[a])
-    t_out = t[b] + (t[b + 1] - t[b]) * gap[b] / (gap[b] - gap[b + 1])
-    return t_out - t_in
 
 
 def _head_on(material, v0, n_tc=1.4, steps_per_tc=400):
@@ -28,7 +19,7 @@ def _head_on(material, v0, n_tc=1.4, steps_per_tc=400):
     res = jw.run(jw.Scene(pos, np.full(2, R), vel), material, dt, n, trajectory=True)
     gap = res.position[:, 1, 0] - res.position[:, 0, 0] - 2 * R
     rel_out = res.velocity[-1, 1, 0] - res.velocity[-1, 0, 0]
-    return t_c, _contact_window(res.time, gap), rel_out / v0, res
+    return t_c, contact_duration(res.time, gap), rel_out / v0, res
 
 
 @pytest.mark.parametrize("v0", [0.1, 1.0, 10.0])
@@ -65,7 +56,7 @@ def test_sphere_dropped_on_the_wall_bounces_as_hertz_predicts(material):
     res = jw.run(scene, material, dt, n, trajectory=True)
     y = res.position[:, 0, 1]
     gap = y - R
-    assert _contact_window(res.time, gap) == pytest.approx(duration, rel=0.01)
+    assert contact_duration(res.time, gap) == pytest.approx(duration, rel=0.01)
     assert (R - y.min()) == pytest.approx(delta_max, rel=0.01)
     after = res.time > t_fall + duration
     assert y[after].max() - R == pytest.approx(h, rel=1e-3)

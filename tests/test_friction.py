@@ -32,8 +32,8 @@ def test_sliding_decelerates_at_mu_g_and_spins_up(launched):
     res, t_star, m = launched
     t, v, w = res.time, res.velocity[:, 0, 0], res.angular_velocity[:, 0, 2]
     sliding = (t > 0.1 * t_star) & (t < 0.8 * t_star)
-    assert np.polyfit(t[sliding], v[sliding], 1)[0] == pytest.approx(-MU * G, rel=0.01)
-    assert np.polyfit(t[sliding], w[sliding], 1)[0] == pytest.approx(-2.5 * MU * G / R, rel=0.01)
+    assert np.polyfit(t[sliding], v[sliding], 1)[0] == pytest.approx(-MU * G, rel=1e-4)
+    assert np.polyfit(t[sliding], w[sliding], 1)[0] == pytest.approx(-2.5 * MU * G / R, rel=1e-4)
 
 
 def test_then_rolls_without_slip_at_five_sevenths(launched):
