@@ -16,7 +16,6 @@ import argparse
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxwave as jw
@@ -31,17 +30,17 @@ def measure(position, radius, precision, friction, steps, seed=0):
     scene = jw.Scene(position, radius, rng.uniform(-0.01, 0.01, position.shape), lateral_width=0.15, wall=True)
     engine = make_engine(scene, mat, 1e-6, record_every=4, precision=precision)
     mat = mat.astype(engine.dtype)
-    rows = allocate_neighbors(engine, jnp.asarray(scene.position[engine.order], engine.dtype))
-    state, _ = jax.jit(engine.init)(mat, rows, None)
-    chunk = jax.jit(engine.chunk, static_argnames="n_records")
+    particles = engine.particles(scene)
+    rows = allocate_neighbors(engine, particles.reference, particles.radius)
+    state, _ = engine.init(mat, particles, rows, None)
     t0 = time.perf_counter()
-    out, _ = chunk(state, mat, n_records=steps // 4)
+    out, _ = engine.chunk(state, mat, particles, n_records=steps // 4)
     jax.block_until_ready(out.position)
     compile_s = time.perf_counter() - t0
     best = np.inf
     for _ in range(2):
         t0 = time.perf_counter()
-        out, _ = chunk(state, mat, n_records=steps // 4)
+        out, _ = engine.chunk(state, mat, particles, n_records=steps // 4)
         jax.block_until_ready(out.position)
         best = min(best, time.perf_counter() - t0)
     assert not bool(out.neighbors.did_overflow)

@@ -83,11 +83,23 @@ class Record:
     angular_velocity: jax.Array | None = None
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Particles:
+    """Per-particle inputs of a scene in the engine's order (traced, so one
+    compiled engine serves every scene of the same structure)."""
+
+    radius: jax.Array            # (N,) m
+    volume: jax.Array            # (N,) m^3
+    reference: jax.Array         # (N, 3) m: start positions (drives and bodies move from here)
+    velocity: jax.Array          # (N, 3) m/s at the start
+    angular_velocity: jax.Array  # (N, 3) rad/s at the start
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Engine:
     """The compiled shape of one scene: see the module docstring."""
 
-    scene: Scene
     terms: Terms
     dt: float
     dtype: object
@@ -98,11 +110,17 @@ class Engine:
     skin: float
     body_reach: float
     neighbor_fns: object
-    radius: jax.Array
     displacement: Callable
-    init: Callable
-    chunk: Callable
-    forces: Callable
+    init: Callable               # jitted (material, particles, rows, body_rows) -> (State, Record)
+    chunk: Callable              # jitted (state, material, particles, n_records=) -> (State, Record)
+    forces: Callable             # (state_like, material, particles, mass, with_energy) -> Contacts
+
+    def particles(self, scene: Scene) -> Particles:
+        """The scene's per-particle arrays in this engine's order and dtype."""
+        o, d = self.order, self.dtype
+        return Particles(jnp.asarray(scene.radius[o], d), jnp.asarray(4.0 / 3.0 * np.pi * scene.radius[o] ** 3, d),
+                         jnp.asarray(scene.position[o], d), jnp.asarray(scene.velocity[o], d),
+                         jnp.asarray(scene.angular_velocity[o], d))
 
 
 def _groups_layout(scene: Scene, order):
@@ -115,10 +133,32 @@ def _groups_layout(scene: Scene, order):
     return group, prescribed
 
 
+_ENGINES: dict = {}
+
+
 def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
                 trajectory: bool = False, precision: str = "f64", skin: float | None = None,
                 capacity_multiplier: float = 1.25) -> Engine:
-    """Build the pure step functions of ``scene`` (see module docstring)."""
+    """The engine of ``scene``'s structure (see module docstring), cached:
+    scenes that differ only in positions, velocities and radii (same N,
+    groups, boundaries, largest radius) share one compiled engine."""
+    rigid = scene.rigid_member
+    r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
+    lo = min(0.0, float(scene.position[:, 1].min()))
+    span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
+    key = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
+           float(scene.gravity), float(scene.background_damping), float(scene.height), lo, span,
+           float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
+           material.damping, material.frictional, float(dt), record_every, trajectory, precision, skin,
+           capacity_multiplier)
+    if key not in _ENGINES:
+        _ENGINES[key] = _build_engine(scene, material, dt, record_every, trajectory, precision, skin,
+                                      capacity_multiplier)
+    return _ENGINES[key]
+
+
+def _build_engine(scene: Scene, material: Material, dt: float, record_every: int, trajectory: bool,
+                  precision: str, skin: float | None, capacity_multiplier: float) -> Engine:
     dtype = DTYPES[precision]
     rigid = scene.rigid_member
     order = np.argsort(rigid, kind="stable")
@@ -143,9 +183,6 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
         box = np.array([width, scene.height - lo, width])
     neighbor_fns = grain_neighbor_fns(displacement, box, cutoff, skin, capacity_multiplier)
 
-    volume = jnp.asarray((4.0 / 3.0) * np.pi * radius_np**3, dtype)
-    radius = jnp.asarray(radius_np, dtype)
-    reference = jnp.asarray(scene.position[order], dtype)
     group_j = jnp.asarray(group)
     prescribed_j = jnp.asarray(prescribed)
     free = jnp.asarray((group == 0)[:, None])
@@ -156,8 +193,8 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     slab_mass_given = {g: scene.groups[g - 1].mass for g in slab_ids}
     gravity, gamma = float(scene.gravity), float(scene.background_damping)
 
-    def masses(material):
-        m = material.density * volume
+    def masses(material, p: Particles):
+        m = material.density * p.volume
         for g, given in slab_mass_given.items():
             members = jnp.asarray(group == g)
             if given is not None:
@@ -200,16 +237,16 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
                 f.append(jnp.zeros(3, dtype))
         return jnp.stack(f) if f else jnp.zeros((0, 3), dtype)
 
-    def apply_anchors(position, velocity, offs, vels):
+    def apply_anchors(p: Particles, position, velocity, offs, vels):
         if not scene.groups:
             return position, velocity
-        anchored = wrap(reference + offs[group_j], width)
+        anchored = wrap(p.reference + offs[group_j], width)
         return (jnp.where(prescribed_j, anchored, position),
                 jnp.where(prescribed_j, vels[group_j], velocity))
 
-    def forces(state_like, material, m, with_energy):
+    def forces(state_like, material, p: Particles, m, with_energy):
         position, velocity, omega, history, wall_history, body_history, nbr_idx, body_idx = state_like
-        return contact_forces(material, dt, terms, position, velocity, omega, radius, m, nbr_idx,
+        return contact_forces(material, dt, terms, position, velocity, omega, p.radius, m, nbr_idx,
                               history, wall_history, body_idx, body_history,
                               member_inverse_mass(m) if terms.n_bodies else None,
                               displacement, with_energy)
@@ -231,9 +268,9 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     slab_mask = jnp.asarray([[0.0, 1.0, 0.0] if g in slab_ids else [0.0, 0.0, 0.0] for g in body_ids],
                             dtype).reshape(-1, 3)
 
-    def step(state: State, material, m, with_energy):
+    def step(state: State, material, p: Particles, m, with_energy):
         t = (state.step + 1).astype(dtype) * dt
-        inertia = 0.4 * m * radius**2
+        inertia = 0.4 * m * p.radius**2
         v_half = state.velocity + (0.5 * dt) * state.force / m[:, None]
         position = shift(state.position, v_half * dt)
         omega = None
@@ -245,9 +282,9 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
             mb[:, None] if terms.n_bodies else 1.0)
         body_offset = state.body_offset + slab_mask * body_v_half * dt
         offs, vels = anchors(body_offset, body_v_half, t)
-        position, v_half = apply_anchors(position, v_half, offs, vels)
+        position, v_half = apply_anchors(p, position, v_half, offs, vels)
 
-        neighbors, rebuilt = update_grain_rows(state.neighbors, position[:n_grains], radius[:n_grains],
+        neighbors, rebuilt = update_grain_rows(state.neighbors, position[:n_grains], p.radius[:n_grains],
                                                skin, displacement)
         history = state.history
         if terms.frictional:
@@ -262,12 +299,12 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
                     rebuilt, lambda h: remap_history(state.body_pairs.idx, body_pairs.idx, h, n_grains),
                     lambda h: h, body_history)
         c = forces((position, v_half, omega, history, state.wall_history, body_history, neighbors.idx,
-                    body_pairs.idx if terms.n_bodies else None), material, m, with_energy)
+                    body_pairs.idx if terms.n_bodies else None), material, p, m, with_energy)
         f, body_f = total_force(c, v_half, m, t)
         velocity = v_half + (0.5 * dt) * f / m[:, None]
         body_velocity = body_v_half + slab_mask * (0.5 * dt) * body_f / (mb[:, None] if terms.n_bodies else 1.0)
         _, vels = anchors(body_offset, body_velocity, t)
-        position, velocity = apply_anchors(position, velocity, offs, vels)
+        position, velocity = apply_anchors(p, position, velocity, offs, vels)
         torque = None
         if terms.frictional:
             omega = omega + (0.5 * dt) * c.torque / inertia[:, None]
@@ -287,9 +324,9 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
                     body_offset, body_velocity, body_f, neighbors, body_pairs, state.step + 1, error)
         return new, c
 
-    def record(state: State, c: Contacts, m) -> Record:
+    def record(state: State, c: Contacts, p: Particles, m) -> Record:
         ke = 0.5 * jnp.sum(m * jnp.sum(state.velocity**2, -1))
-        rke = (0.5 * jnp.sum(0.4 * m * radius**2 * jnp.sum(state.angular_velocity**2, -1))
+        rke = (0.5 * jnp.sum(0.4 * m * p.radius**2 * jnp.sum(state.angular_velocity**2, -1))
                if terms.frictional else jnp.zeros((), dtype))
         pe = jnp.sum(c.pair_energy)
         we = jnp.sum(c.wall_energy) if terms.wall else jnp.zeros((), dtype)
@@ -305,24 +342,24 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
                       body_contact, **extra)
 
-    def chunk(state: State, material: Material, n_records: int):
-        m = masses(material)
+    def chunk(state: State, material: Material, p: Particles, n_records: int):
+        m = masses(material, p)
 
         def one_record(s, _):
             if record_every > 1:
-                s, _ = jax.lax.scan(lambda s, _: (step(s, material, m, False)[0], None), s, None,
+                s, _ = jax.lax.scan(lambda s, _: (step(s, material, p, m, False)[0], None), s, None,
                                     length=record_every - 1)
-            s, c = step(s, material, m, True)
-            return s, record(s, c, m)
+            s, c = step(s, material, p, m, True)
+            return s, record(s, c, p, m)
 
         return jax.lax.scan(one_record, state, None, length=n_records)
 
-    def init(material: Material, neighbors, body_pairs: BodyPairs | None, history=None,
+    def init(material: Material, p: Particles, neighbors, body_pairs: BodyPairs | None, history=None,
              wall_history=None, body_history=None) -> tuple[State, Record]:
         """State at t = 0 (forces evaluated) and its record."""
-        m = masses(material)
-        position = reference
-        velocity = jnp.asarray(scene.velocity[order], dtype)
+        m = masses(material, p)
+        position = p.reference
+        velocity = p.velocity
         n_b = len(body_ids)
         zeros_b = jnp.zeros((n_b, 3), dtype)
         offs, vels = anchors(zeros_b, zeros_b, jnp.zeros((), dtype))
@@ -330,13 +367,14 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
         body_velocity = zeros_b
         for b, g in enumerate(body_ids):
             if g in slab_ids:
-                members = group == g
-                body_velocity = body_velocity.at[b, 1].set(float(scene.velocity[order][members, 1].mean()))
+                members = jnp.asarray(group == g)
+                body_velocity = body_velocity.at[b, 1].set(jnp.sum(jnp.where(members, velocity[:, 1], 0.0))
+                                                           / members.sum())
         offs, vels = anchors(zeros_b, body_velocity, jnp.zeros((), dtype))
-        position, velocity = apply_anchors(position, velocity, offs, vels)
+        position, velocity = apply_anchors(p, position, velocity, offs, vels)
         omega = None
         if terms.frictional:
-            omega = jnp.asarray(scene.angular_velocity[order], dtype)
+            omega = p.angular_velocity
             omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
             k = neighbors.idx.shape[1]
             history = jnp.zeros((n_grains, k, 3), dtype) if history is None else history
@@ -345,24 +383,25 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
                 body_history = (jnp.zeros(body_pairs.idx.shape + (3,), dtype)
                                 if body_history is None else body_history)
         c = forces((position, velocity, omega, history, wall_history, body_history, neighbors.idx,
-                    body_pairs.idx if terms.n_bodies else None), material, m, True)
+                    body_pairs.idx if terms.n_bodies else None), material, p, m, True)
         # The initial history is the previous run's, not incremented: keep it.
         c = c._replace(history=history, wall_history=wall_history, body_history=body_history)
         f, body_f = total_force(c, velocity, m, jnp.zeros((), dtype))
         state = State(position, velocity, f, omega, c.torque if terms.frictional else None, c.history,
                       c.wall_history, c.body_history, zeros_b, body_velocity, body_f, neighbors,
                       body_pairs, jnp.zeros((), jnp.int32), jnp.asarray([-1, 0, 0], jnp.int32))
-        return state, record(state, c, m)
+        return state, record(state, c, p, m)
 
-    return Engine(scene, terms, float(dt), dtype, record_every, trajectory, order, cutoff, skin,
-                  body_reach, neighbor_fns, radius, displacement, init, chunk, forces)
+    return Engine(terms, float(dt), dtype, record_every, trajectory, order, cutoff, skin, body_reach,
+                  neighbor_fns, displacement, jax.jit(init), jax.jit(chunk, static_argnames="n_records"), forces)
 
 
-def allocate_neighbors(engine: Engine, position, capacity: int | None = None, extra: int = 0) -> GrainRows:
+def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None,
+                       extra: int = 0) -> GrainRows:
     """Allocate the grain rows (host). ``capacity`` forces the row width; a
     width that is too small flags overflow (and the run reallocates)."""
     n = engine.terms.n_grains
-    return allocate_grain_rows(engine.neighbor_fns, position[:n], engine.radius[:n], engine.skin,
+    return allocate_grain_rows(engine.neighbor_fns, position[:n], radius[:n], engine.skin,
                                engine.displacement, width=capacity, extra=extra)
 
 

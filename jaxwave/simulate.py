@@ -110,12 +110,12 @@ def _overflowed(state: State) -> tuple[bool, bool]:
     return grains, bodies
 
 
-def _grow(engine: Engine, state: State, grains: bool, bodies: bool) -> State:
+def _grow(engine: Engine, state: State, radius, grains: bool, bodies: bool) -> State:
     """The same state with larger neighbour rows (history carried over)."""
     changes = {}
     if grains:
         old = state.neighbors
-        nbrs = allocate_neighbors(engine, state.position, extra=max(4, old.idx.shape[1] // 2))
+        nbrs = allocate_neighbors(engine, state.position, radius, extra=max(4, old.idx.shape[1] // 2))
         changes["neighbors"] = nbrs
         if state.history is not None:
             changes["history"] = remap_history(old.idx, nbrs.idx, state.history, engine.terms.n_grains)
@@ -162,57 +162,55 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
                          precision=precision, skin=skin)
     material = material.astype(engine.dtype)
-    position0 = jnp.asarray(scene.position[engine.order], engine.dtype)
+    particles = engine.particles(scene)
     start = _time.perf_counter()
-    nbrs = allocate_neighbors(engine, position0, capacity=neighbor_capacity)
-    pairs = allocate_body_rows(engine, position0)
+    nbrs = allocate_neighbors(engine, particles.reference, particles.radius, capacity=neighbor_capacity)
+    pairs = allocate_body_rows(engine, particles.reference)
     reallocations = 0
-    init = jax.jit(engine.init)
     while True:
-        state, first = init(material, nbrs, pairs)
+        state, first = engine.init(material, particles, nbrs, pairs)
         grains, bodies = _overflowed(state)
         if not (grains or bodies):
             break
         reallocations += 1
-        state = _grow(engine, state, grains, bodies)
+        state = _grow(engine, state, particles.radius, grains, bodies)
         nbrs, pairs = state.neighbors, state.body_pairs
 
-    chunk = jax.jit(engine.chunk, static_argnames="n_records")
     records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[None], first)]
     if progress is None:
         progress = scene.n_particles * n_steps > 1e8
     bar = tqdm(total=n_steps, unit="step", disable=not progress, leave=False)
     for n_records in _chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)):
         while True:
-            new_state, rec = chunk(state, material, n_records=n_records)
+            new_state, rec = engine.chunk(state, material, particles, n_records=n_records)
             grains, bodies = _overflowed(new_state)
             if not (grains or bodies):
                 break
             reallocations += 1
-            state = _grow(engine, state, grains, bodies)
+            state = _grow(engine, state, particles.radius, grains, bodies)
         state = new_state
-        _raise_on_error(state, engine)
+        _raise_on_error(state, engine, scene)
         records.append(jax.tree_util.tree_map(np.asarray, rec))
         bar.update(n_records * record_every)
     bar.close()
     jax.block_until_ready(state.position)
     wall = _time.perf_counter() - start
-    return _result(engine, state, records, n_steps, wall, reallocations)
+    return _result(engine, scene, state, records, n_steps, wall, reallocations)
 
 
-def _raise_on_error(state: State, engine: Engine):
+def _raise_on_error(state: State, engine: Engine, scene: Scene):
     step, particle, kind = (int(v) for v in np.asarray(state.error))
     if step < 0:
         return
     user = int(engine.order[particle])
     what = "a non-finite position or velocity" if kind == ERROR_NAN else "left the domain"
-    where = (f"y must stay in [0, {engine.scene.height:.4g}] m" if engine.scene.wall
-             else f"y must stay below {engine.scene.height:.4g} m")
+    where = (f"y must stay in [0, {scene.height:.4g}] m" if scene.wall
+             else f"y must stay below {scene.height:.4g} m")
     raise SimulationError(f"particle {user} {what} at step {step} (t = {step * engine.dt:.6g} s; {where}). "
                           "Check dt, overlaps and drive amplitudes.", step, user, what)
 
 
-def _result(engine: Engine, state: State, records, n_steps, wall, reallocations) -> RunResult:
+def _result(engine: Engine, scene: Scene, state: State, records, n_steps, wall, reallocations) -> RunResult:
     rec = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *records)
     inverse = np.argsort(engine.order)
     per_particle = {}
@@ -223,7 +221,7 @@ def _result(engine: Engine, state: State, records, n_steps, wall, reallocations)
     final_v = np.asarray(state.velocity, np.float64)[inverse]
     omega = (np.asarray(state.angular_velocity, np.float64)[inverse]
              if state.angular_velocity is not None else None)
-    scene = dataclasses.replace(engine.scene, position=final, velocity=final_v, angular_velocity=omega)
+    scene = dataclasses.replace(scene, position=final, velocity=final_v, angular_velocity=omega)
     return RunResult(rec.time, rec.kinetic_energy, rec.rotational_energy, rec.pair_energy,
                      rec.wall_energy, rec.gravitational_energy, rec.wall_force, rec.body_force,
                      per_particle["position"], per_particle["velocity"], per_particle["angular_velocity"],

@@ -16,15 +16,16 @@ def _cluster(material, wall=True):
     pos, rad = jittered_lattice(shape=(5, 4, 5), lift=-0.0005 if wall else 0.0, seed=3)
     scene = jw.Scene(pos, rad, lateral_width=0.12, wall=wall)
     engine = make_engine(scene, material, 1e-6)
-    x = jnp.asarray(scene.position[engine.order])
-    rows = allocate_neighbors(engine, x)
-    return scene, engine, x, rows
+    particles = engine.particles(scene)
+    x = particles.reference
+    rows = allocate_neighbors(engine, x, particles.radius)
+    return scene, engine, particles, x, rows
 
 
-def _contacts(engine, material, x, rows, with_energy=True):
-    mass = material.density * (4 / 3) * np.pi * engine.radius**3
+def _contacts(engine, particles, material, x, rows, with_energy=True):
+    mass = material.density * particles.volume
     return engine.forces((x, jnp.zeros_like(x), None, None, None, None, rows.idx, None),
-                         material, mass, with_energy)
+                         material, particles, mass, with_energy)
 
 
 def test_hertz_energy_and_force_are_eq7_and_eq4():
@@ -36,13 +37,13 @@ def test_hertz_energy_and_force_are_eq7_and_eq4():
 
 
 def test_closed_form_force_equals_autodiff_gradient_of_energy(material):
-    scene, engine, x, rows = _cluster(material)
-    c = _contacts(engine, material, x, rows)
+    scene, engine, particles, x, rows = _cluster(material)
+    c = _contacts(engine, particles, material, x, rows)
     n_touch = int(np.sum(np.asarray(c.pair_energy) > 0))
     assert n_touch > 20 and float(jnp.sum(c.wall_energy)) > 0
 
     def energy(x):
-        c = _contacts(engine, material, x, rows)
+        c = _contacts(engine, particles, material, x, rows)
         return jnp.sum(c.pair_energy) + jnp.sum(c.wall_energy)
 
     grad = jax.jit(jax.grad(energy))(x)
@@ -52,10 +53,10 @@ def test_closed_form_force_equals_autodiff_gradient_of_energy(material):
 
 
 def test_force_matches_central_finite_differences(material):
-    scene, engine, x, rows = _cluster(material)
-    energy = jax.jit(lambda x: jnp.sum(_contacts(engine, material, x, rows).pair_energy)
-                     + jnp.sum(_contacts(engine, material, x, rows).wall_energy))
-    force = np.asarray(_contacts(engine, material, x, rows).force)
+    scene, engine, particles, x, rows = _cluster(material)
+    energy = jax.jit(lambda x: jnp.sum(_contacts(engine, particles, material, x, rows).pair_energy)
+                     + jnp.sum(_contacts(engine, particles, material, x, rows).wall_energy))
+    force = np.asarray(_contacts(engine, particles, material, x, rows).force)
     i = int(np.argmax(np.linalg.norm(force, axis=1)))
     h = 1e-9   # m; overlaps are ~1e-4 m
     for axis in range(3):
@@ -65,8 +66,8 @@ def test_force_matches_central_finite_differences(material):
 
 
 def test_newtons_third_law_in_a_periodic_scene(material):
-    scene, engine, x, rows = _cluster(material, wall=False)
-    force = np.asarray(_contacts(engine, material, x, rows).force)
+    scene, engine, particles, x, rows = _cluster(material, wall=False)
+    force = np.asarray(_contacts(engine, particles, material, x, rows).force)
     assert np.abs(force).max() > 1.0
     np.testing.assert_allclose(force.sum(0), 0.0, atol=1e-11 * np.abs(force).sum())
 
@@ -77,10 +78,10 @@ def test_reverse_mode_has_no_nan_where_contacts_open_and_close(material):
         g = jax.grad(lambda d, r, e: hertz_energy(d, r, e) + hertz_force(d, r, e), argnums=(0, 1, 2))(
             jnp.asarray(d), jnp.asarray(0.006), jnp.asarray(1e10))
         assert all(np.isfinite(float(v)) for v in g)
-    scene, engine, x, rows = _cluster(material)
+    scene, engine, particles, x, rows = _cluster(material)
 
     def loss(mat, x):
-        return jnp.sum(_contacts(engine, mat, x, rows).force ** 2)
+        return jnp.sum(_contacts(engine, particles, mat, x, rows).force ** 2)
 
     g_mat, g_x = jax.grad(loss, argnums=(0, 1))(material.astype(jnp.float64), x)
     assert np.all(np.isfinite(np.asarray(g_x)))

@@ -1,0 +1,186 @@
+"""A prepared granular column (paper §2.1) and its preparation protocol.
+
+Protocol (``prepare_column``), each stage a sequence of fixed-length
+segments with a checkpoint after each one (so an interrupted preparation
+resumes and reaches the same column, bit for bit):
+
+1. **Bed**: radii uniform in [r_min, r_max] (or mono-/bidisperse); grains on
+   a rectangular lattice, 1.01 max diameters apart along y and L/n_x (>= 1.01
+   max diameters) across, in the periodic L x L cross-section; random
+   velocities up to 1 m/s. N is chosen so the packed bed is about ``height``
+   at packing fraction 0.64.
+2. **Settling** under gravity with viscous background damping and a normal
+   dashpot, until at rest: every grain slower than ``SETTLE_SPEED`` (m/s).
+3. **Compression**: gravity off; a rough piston, one dense square layer of
+   spheres of radius r_min/4, is put just above the bed and pushed along y as
+   one rigid slab with force P_c L^2 (damping still on, which changes the
+   path, not the static end state) until at rest: kinetic energy below
+   ``REST_ENERGY`` of the stored elastic energy and wall and piston pressures
+   within ``REST_PRESSURE`` of P_c.
+4. **Quench**: velocities set to zero; the residual force on the grains and
+   the pressures are measured on the final positions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .material import Material
+from .scene import Scene, Slab
+
+WIDTH = 0.15            # m, the paper's cross-section
+HEIGHT = 1.82           # m, the paper's packed bed
+RADII = (0.01, 0.015)   # m
+LL_CHONDRITE = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
+
+SETTLE_SPEED = 1e-2     # m/s: settled when every grain is slower (compression brings it to rest)
+REST_ENERGY = 1e-6      # compressed when KE < this x stored elastic energy ...
+REST_PRESSURE = 0.01    # ... and wall and piston pressures are within 1 % of P_c
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Column:
+    """A column at rest under a piston (SI units).
+
+    position (N, 3) m, radius (N,) m, group (N,) int: 0 bed, 1 piston;
+    width: L, m (x and z periodic); confining_pressure: the target P_c, Pa;
+    wall_pressure, piston_pressure: measured at rest, Pa; packing_fraction
+    and bed_height (m) of the bed under the piston; coordination: mean
+    grain-grain contacts per grain; residual_force: largest net force on a
+    grain over P_c d_mean^2; material; seed; info: how it was prepared.
+    """
+
+    position: np.ndarray
+    radius: np.ndarray
+    group: np.ndarray
+    width: float
+    confining_pressure: float
+    wall_pressure: float
+    piston_pressure: float
+    packing_fraction: float
+    bed_height: float
+    coordination: float
+    residual_force: float
+    material: Material
+    seed: int
+    info: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def n_particles(self) -> int:
+        return len(self.radius)
+
+    @property
+    def n_grains(self) -> int:
+        return int(np.sum(self.group == 0))
+
+    def summary(self) -> str:
+        piston = self.group == 1
+        lines = [
+            f"confining pressure  {self.confining_pressure:g} Pa (target)",
+            f"wall pressure       {self.wall_pressure:.6g} Pa",
+            f"piston pressure     {self.piston_pressure:.6g} Pa",
+            f"grains              {self.n_grains} (radii {self.radius[~piston].min():.4g}-"
+            f"{self.radius[~piston].max():.4g} m), piston spheres {int(piston.sum())}",
+            f"cross-section       {self.width:g} x {self.width:g} m (periodic)",
+            f"bed height          {self.bed_height:.4f} m",
+            f"packing fraction    {self.packing_fraction:.4f}",
+            f"coordination        {self.coordination:.3f}",
+            f"residual force      {self.residual_force:.2e} P_c d^2",
+            f"material            E = {self.material.youngs_modulus:g} Pa, nu = {self.material.poisson_ratio:g}, "
+            f"rho = {self.material.density:g} kg/m^3",
+            f"seed                {self.seed}",
+        ]
+        for key, value in self.info.items():
+            lines.append(f"{key:<19} {value}")
+        return "\n".join(lines)
+
+
+def draw_radii(n: int, rng, radii="uniform", r_min=RADII[0], r_max=RADII[1], fraction=0.5):
+    """Radii (n,) m: "uniform" in [r_min, r_max], "mono" (all r_max), or "bi"
+    (r_min with number fraction ``fraction``, else r_max)."""
+    if not 0 < r_min <= r_max:
+        raise ValueError(f"radii must satisfy 0 < r_min <= r_max, got {r_min}, {r_max}")
+    if radii == "uniform":
+        return rng.uniform(r_min, r_max, n)
+    if radii == "mono":
+        return np.full(n, r_max)
+    if radii == "bi":
+        if not 0 <= fraction <= 1:
+            raise ValueError(f"fraction must be in [0, 1], got {fraction}")
+        return np.where(rng.uniform(size=n) < fraction, r_min, r_max)
+    raise ValueError(f"radii must be 'uniform', 'mono' or 'bi', got {radii!r}")
+
+
+def lattice_bed(height=HEIGHT, width=WIDTH, radii="uniform", r_min=RADII[0], r_max=RADII[1],
+                fraction=0.5, seed=0, packing_fraction=0.64):
+    """Stage 1: positions, velocities (N, 3) and radii (N,) on the lattice."""
+    if not height > 0:
+        raise ValueError(f"height must be > 0 m, got {height}")
+    if width < 3 * 2.02 * r_max:
+        raise ValueError(f"width must be at least 3 lattice spacings ({6.06 * r_max:.4g} m), got {width}")
+    rng = np.random.default_rng(seed)
+    mean_volume = 4 / 3 * np.pi * np.mean(draw_radii(100_000, np.random.default_rng(seed + 1), radii,
+                                                     r_min, r_max, fraction) ** 3)
+    n = int(round(packing_fraction * width**2 * height / mean_volume))
+    spacing = 1.01 * 2 * r_max
+    per_side = int(width // spacing)
+    layers = -(-n // per_side**2)
+    across = (np.arange(per_side) + 0.5) * width / per_side
+    up = 1.01 * r_max + np.arange(layers) * spacing
+    grid = np.stack(np.meshgrid(across, up, across, indexing="ij"), -1)
+    grid = grid.transpose(1, 0, 2, 3).reshape(-1, 3)[:n]        # fill bottom layers first
+    radius = draw_radii(n, rng, radii, r_min, r_max, fraction)
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    velocity = direction * rng.uniform(0, 1, (n, 1))
+    return grid, velocity, radius
+
+
+def piston_layer(bed_top: float, r_min: float, width: float):
+    """One dense square layer of spheres of radius r_min/4 with its lowest
+    point 1e-4 m above ``bed_top`` (m)."""
+    rp = r_min / 4
+    per_side = int(round(width / (2 * rp)))
+    across = (np.arange(per_side) + 0.5) * width / per_side
+    layer = np.stack(np.meshgrid(across, [bed_top + rp + 1e-4], across, indexing="ij"), -1).reshape(-1, 3)
+    return layer, np.full(len(layer), rp)
+
+
+def measure_column(position, radius, group, width, material, pressure):
+    """Pressures (Pa), packing fraction, bed height (m), coordination and
+    residual force of a column at rest (velocities zero)."""
+    from .simulate import run
+    scene = Scene(position, radius, group=group, lateral_width=width, wall=True,
+                  groups=(Slab(force=-pressure * width**2),))
+    res = run(scene, material, 1e-7, 0, impact_speed=1.0)
+    area = width**2
+    grains = group == 0
+    piston_bottom = float(np.min(position[~grains, 1] - radius[~grains]))
+    contacts = _count_grain_contacts(position[grains], radius[grains], width)
+    force = np.asarray(res.state.force)[: int(grains.sum())]     # the engine puts grains first
+    d2 = (2 * radius[grains].mean()) ** 2
+    return dict(wall_pressure=float(res.wall_force[0] / area), piston_pressure=float(res.body_force[0, 0] / area),
+                bed_height=piston_bottom,
+                packing_fraction=float(np.sum(4 / 3 * np.pi * radius[grains] ** 3) / (area * piston_bottom)),
+                coordination=2.0 * contacts / int(grains.sum()),
+                residual_force=float(np.max(np.linalg.norm(force, axis=1)) / (pressure * d2)))
+
+
+def _count_grain_contacts(position, radius, width):
+    order = np.argsort(position[:, 1], kind="stable")
+    y = position[order, 1]
+    reach = 2 * radius.max()
+    count = 0
+    for k in range(1, len(order)):
+        close = (y[k:] - y[:-k]) < reach
+        if not close.any():
+            break
+        a, b = order[:-k][close], order[k:][close]
+        dr = position[a] - position[b]
+        dr[:, [0, 2]] -= width * np.round(dr[:, [0, 2]] / width)
+        count += int(np.sum(np.linalg.norm(dr, axis=1) < radius[a] + radius[b]))
+    return count
+
+

@@ -1,0 +1,203 @@
+"""Files: jaxwave columns (``.npz``), LAMMPS data files (``atom_style
+sphere``) and LAMMPS text dump files (which OVITO opens).
+
+Every reader checks what it reads and raises a ``ValueError`` that names the
+file and what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .column import Column
+from .material import Material
+
+FORMAT_VERSION = 1
+
+
+def save_column(column: Column, path) -> Path:
+    """Write ``column`` to an ``.npz`` file (format version 1)."""
+    path = Path(path)
+    m = column.material
+    np.savez(path, format_version=FORMAT_VERSION, position=column.position, radius=column.radius,
+             group=column.group, width=column.width, confining_pressure=column.confining_pressure,
+             wall_pressure=column.wall_pressure, piston_pressure=column.piston_pressure,
+             packing_fraction=column.packing_fraction, bed_height=column.bed_height,
+             coordination=column.coordination, residual_force=column.residual_force, seed=column.seed,
+             material=json.dumps(dict(youngs_modulus=float(m.youngs_modulus), poisson_ratio=float(m.poisson_ratio),
+                                      density=float(m.density), friction=float(m.friction), damping=m.damping,
+                                      damping_coefficient=float(m.damping_coefficient),
+                                      tangential_damping=float(m.tangential_damping))),
+             info=json.dumps(column.info))
+    return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+
+def read_column(path) -> Column:
+    """Read a column written by :func:`save_column`; a truncated or corrupt
+    file, or another format version, is a clear ``ValueError``."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except (OSError, ValueError, EOFError) as err:
+        raise ValueError(f"{path}: not a readable jaxwave column (.npz): {err}") from err
+    except Exception as err:   # zipfile.BadZipFile and friends
+        raise ValueError(f"{path}: not a readable jaxwave column (.npz): {err}") from err
+    if "format_version" not in data:
+        raise ValueError(f"{path}: no format_version: not a jaxwave column file")
+    version = int(data["format_version"])
+    if version != FORMAT_VERSION:
+        raise ValueError(f"{path}: column format version {version}; this jaxwave reads version {FORMAT_VERSION}")
+    required = ["position", "radius", "group", "width", "confining_pressure", "material"]
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing fields {missing}")
+    n = len(data["radius"])
+    if data["position"].shape != (n, 3) or data["group"].shape != (n,):
+        raise ValueError(f"{path}: inconsistent shapes position {data['position'].shape}, "
+                         f"radius {data['radius'].shape}, group {data['group'].shape}")
+    scalar = lambda k, default=np.nan: float(data[k]) if k in data else default  # noqa: E731
+    return Column(position=data["position"], radius=data["radius"], group=data["group"].astype(np.int64),
+                  width=float(data["width"]), confining_pressure=float(data["confining_pressure"]),
+                  wall_pressure=scalar("wall_pressure"), piston_pressure=scalar("piston_pressure"),
+                  packing_fraction=scalar("packing_fraction"), bed_height=scalar("bed_height"),
+                  coordination=scalar("coordination"), residual_force=scalar("residual_force"),
+                  material=Material(**json.loads(str(data["material"]))),
+                  seed=int(data["seed"]) if "seed" in data else -1,
+                  info=json.loads(str(data["info"])) if "info" in data else {})
+
+
+
+def write_lammps_data(column: Column, path, velocity=None) -> Path:
+    """Write ``column`` as a LAMMPS data file, ``atom_style sphere``.
+
+    Atoms: ``id type diameter density x y z`` with type 1 the bed and type 2
+    the piston; the box is periodic x and z in [0, L), y from 0 (the wall)
+    to twice the column top. ``velocity`` (N, 3) m/s adds a Velocities section.
+    """
+    path = Path(path)
+    pos, rad, group = column.position, column.radius, column.group
+    top = float(np.max(pos[:, 1] + rad))
+    density = float(column.material.density)
+    lines = ["LAMMPS data file written by jaxwave (atom_style sphere, SI units; "
+             f"P_c = {column.confining_pressure:g} Pa)", "",
+             f"{len(rad)} atoms", "2 atom types", "",
+             f"0 {column.width!r} xlo xhi", f"0 {2 * top!r} ylo yhi", f"0 {column.width!r} zlo zhi", "",
+             "Atoms # sphere", ""]
+    for i in range(len(rad)):
+        lines.append(f"{i + 1} {int(group[i]) + 1} {2 * rad[i]!r} {density!r} "
+                     f"{pos[i, 0]!r} {pos[i, 1]!r} {pos[i, 2]!r}")
+    if velocity is not None:
+        lines += ["", "Velocities", ""]
+        for i in range(len(rad)):
+            v = velocity[i]
+            lines.append(f"{i + 1} {v[0]!r} {v[1]!r} {v[2]!r} 0 0 0")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def read_lammps_data(path, material: Material | None = None, confining_pressure: float = np.nan,
+                     piston_type: int = 2) -> Column:
+    """Read a LAMMPS data file (``atom_style sphere``) into a :class:`Column`.
+
+    Atom type ``piston_type`` is the piston (group 1), every other type the
+    bed. The lateral width is the x extent of the box (it must equal the z
+    extent). Pressures and packing are not in a data file: they read NaN
+    until measured. ``material`` defaults to the paper's LL chondrite with
+    the file's density.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: cannot read LAMMPS data file: {err}") from err
+    header, sections, current = {}, {}, None
+    for raw in text[1:]:
+        line = raw.split("#")[0].strip()
+        words = line.split()
+        if not words:
+            continue
+        head = raw.strip().split("#")[0].strip()
+        if head in ("Atoms", "Velocities", "Masses") or head.startswith("Atoms"):
+            current = head.split()[0]
+            sections[current] = {"style": raw.split("#")[1].strip() if "#" in raw else "", "rows": []}
+            continue
+        if current is None:
+            if line.endswith("atoms"):
+                header["atoms"] = int(words[0])
+            for axis in "xyz":
+                if line.endswith(f"{axis}lo {axis}hi"):
+                    header[axis] = (float(words[0]), float(words[1]))
+        elif words[0].isalpha():
+            current = words[0]
+            sections[current] = {"style": "", "rows": []}
+        else:
+            sections[current]["rows"].append(words)
+    if "atoms" not in header or "Atoms" not in sections:
+        raise ValueError(f"{path}: not a LAMMPS data file (no atom count or no Atoms section)")
+    style = sections["Atoms"]["style"]
+    rows = sections["Atoms"]["rows"]
+    if style and style != "sphere":
+        raise ValueError(f"{path}: Atoms section is atom_style {style!r}; jaxwave needs atom_style sphere "
+                         "(id type diameter density x y z), which carries the radii")
+    if len(rows) != header["atoms"]:
+        raise ValueError(f"{path}: header says {header['atoms']} atoms, Atoms section has {len(rows)} (truncated?)")
+    widths = {len(r) for r in rows}
+    if not widths or min(widths) < 7:
+        raise ValueError(f"{path}: Atoms rows have {min(widths) if widths else 0} columns; atom_style sphere "
+                         "needs 7 (id type diameter density x y z): a data file without radii")
+    try:
+        table = np.array([[float(v) for v in r[:7]] for r in rows])
+    except ValueError as err:
+        raise ValueError(f"{path}: unreadable number in the Atoms section: {err}") from err
+    order = np.argsort(table[:, 0])
+    table = table[order]
+    if "x" not in header or "z" not in header:
+        raise ValueError(f"{path}: box bounds xlo xhi / zlo zhi missing")
+    width = header["x"][1] - header["x"][0]
+    if abs((header["z"][1] - header["z"][0]) - width) > 1e-12 * width:
+        raise ValueError(f"{path}: x and z extents differ; jaxwave columns have a square cross-section")
+    position = table[:, 4:7] - np.array([header["x"][0], 0.0, header["z"][0]])
+    radius = table[:, 2] / 2
+    if np.any(radius <= 0):
+        raise ValueError(f"{path}: non-positive diameter in the Atoms section")
+    group = (table[:, 1].astype(int) == piston_type).astype(np.int64)
+    if material is None:
+        material = Material(2.1e10, 0.25, float(np.median(table[:, 3])))
+    return Column(position=position, radius=radius, group=group, width=width,
+                  confining_pressure=float(confining_pressure), wall_pressure=np.nan, piston_pressure=np.nan,
+                  packing_fraction=np.nan, bed_height=np.nan, coordination=np.nan, residual_force=np.nan,
+                  material=material, seed=-1, info={"source": str(path)})
+
+
+def write_lammps_dump(path, position, radius, velocity=None, group=None, width: float | None = None,
+                      timesteps=None) -> Path:
+    """Write a LAMMPS text dump (``ITEM: ATOMS id type radius x y z vx vy vz``)
+    that OVITO reads: one frame per leading index of ``position`` (T, N, 3)
+    or a single frame (N, 3)."""
+    path = Path(path)
+    position = np.asarray(position)
+    frames = position[None] if position.ndim == 2 else position
+    velocity = np.zeros_like(frames) if velocity is None else np.asarray(velocity).reshape(frames.shape)
+    n = frames.shape[1]
+    types = np.ones(n, int) if group is None else np.asarray(group) + 1
+    timesteps = range(len(frames)) if timesteps is None else timesteps
+    radius = np.asarray(radius)
+    with path.open("w") as f:
+        for step, x, v in zip(timesteps, frames, velocity):
+            lo = x.min(0) - radius.max()
+            hi = x.max(0) + radius.max()
+            if width is not None:
+                lo[[0, 2]], hi[[0, 2]] = 0.0, width
+            bounds = "pp ff pp" if width is not None else "ff ff ff"
+            f.write(f"ITEM: TIMESTEP\n{int(step)}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS {bounds}\n")
+            for a in range(3):
+                f.write(f"{lo[a]!r} {hi[a]!r}\n")
+            f.write("ITEM: ATOMS id type radius x y z vx vy vz\n")
+            for i in range(n):
+                f.write(f"{i + 1} {types[i]} {radius[i]!r} {x[i, 0]!r} {x[i, 1]!r} {x[i, 2]!r} "
+                        f"{v[i, 0]!r} {v[i, 1]!r} {v[i, 2]!r}\n")
+    return path
