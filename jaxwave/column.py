@@ -28,7 +28,7 @@ import dataclasses
 import numpy as np
 
 from .material import Material
-from .scene import Scene, Slab
+from .scene import Scene, Slab, near_pairs
 
 WIDTH = 0.15            # m, the paper's cross-section
 HEIGHT = 1.82           # m, the paper's packed bed
@@ -169,18 +169,7 @@ def measure_column(position, radius, group, width, material, pressure):
 
 
 def _count_grain_contacts(position, radius, width):
-    order = np.argsort(position[:, 1], kind="stable")
-    y = position[order, 1]
-    reach = 2 * radius.max()
-    count = 0
-    for k in range(1, len(order)):
-        close = (y[k:] - y[:-k]) < reach
-        if not close.any():
-            break
-        a, b = order[:-k][close], order[k:][close]
-        dr = position[a] - position[b]
-        dr[:, [0, 2]] -= width * np.round(dr[:, [0, 2]] / width)
-        count += int(np.sum(np.linalg.norm(dr, axis=1) < radius[a] + radius[b]))
-    return count
+    return sum(int(np.sum(dist < radius[a] + radius[b])) for a, b, dist in near_pairs(position, radius, width))
+
 
 

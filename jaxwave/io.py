@@ -85,16 +85,16 @@ def write_lammps_data(column: Column, path, velocity=None) -> Path:
     lines = ["LAMMPS data file written by jaxwave (atom_style sphere, SI units; "
              f"P_c = {column.confining_pressure:g} Pa)", "",
              f"{len(rad)} atoms", "2 atom types", "",
-             f"0 {column.width!r} xlo xhi", f"0 {2 * top!r} ylo yhi", f"0 {column.width!r} zlo zhi", "",
+             f"0 {float(column.width)!r} xlo xhi", f"0 {float(2 * top)!r} ylo yhi", f"0 {float(column.width)!r} zlo zhi", "",
              "Atoms # sphere", ""]
     for i in range(len(rad)):
-        lines.append(f"{i + 1} {int(group[i]) + 1} {2 * rad[i]!r} {density!r} "
-                     f"{pos[i, 0]!r} {pos[i, 1]!r} {pos[i, 2]!r}")
+        lines.append(f"{i + 1} {int(group[i]) + 1} {float(2 * rad[i])!r} {float(density)!r} "
+                     f"{float(pos[i, 0])!r} {float(pos[i, 1])!r} {float(pos[i, 2])!r}")
     if velocity is not None:
         lines += ["", "Velocities", ""]
         for i in range(len(rad)):
             v = velocity[i]
-            lines.append(f"{i + 1} {v[0]!r} {v[1]!r} {v[2]!r} 0 0 0")
+            lines.append(f"{i + 1} {float(v[0])!r} {float(v[1])!r} {float(v[2])!r} 0 0 0")
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -195,9 +195,9 @@ def write_lammps_dump(path, position, radius, velocity=None, group=None, width: 
             bounds = "pp ff pp" if width is not None else "ff ff ff"
             f.write(f"ITEM: TIMESTEP\n{int(step)}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS {bounds}\n")
             for a in range(3):
-                f.write(f"{lo[a]!r} {hi[a]!r}\n")
+                f.write(f"{float(lo[a])!r} {float(hi[a])!r}\n")
             f.write("ITEM: ATOMS id type radius x y z vx vy vz\n")
             for i in range(n):
-                f.write(f"{i + 1} {types[i]} {radius[i]!r} {x[i, 0]!r} {x[i, 1]!r} {x[i, 2]!r} "
-                        f"{v[i, 0]!r} {v[i, 1]!r} {v[i, 2]!r}\n")
+                f.write(f"{i + 1} {types[i]} {float(radius[i])!r} {float(x[i, 0])!r} {float(x[i, 1])!r} {float(x[i, 2])!r} "
+                        f"{float(v[i, 0])!r} {float(v[i, 1])!r} {float(v[i, 2])!r}\n")
     return path

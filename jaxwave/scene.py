@@ -184,19 +184,7 @@ def max_relative_overlap(scene: Scene):
         rel = (rad - pos[:, 1]) / rad
         i = int(np.argmax(rel))
         best = (float(rel[i]), i, -1)
-    order = np.argsort(pos[:, 1], kind="stable")
-    y = pos[order, 1]
-    reach = 2 * rad.max()
-    for k in range(1, len(order)):
-        close = (y[k:] - y[:-k]) < reach
-        if not close.any():
-            break
-        a, b = order[:-k][close], order[k:][close]
-        dr = pos[a] - pos[b]
-        if scene.lateral_width is not None:
-            w = scene.lateral_width
-            dr[:, [0, 2]] -= w * np.round(dr[:, [0, 2]] / w)
-        dist = np.linalg.norm(dr, axis=1)
+    for a, b, dist in near_pairs(pos, rad, scene.lateral_width):
         r_eff = rad[a] * rad[b] / (rad[a] + rad[b])
         rel = (rad[a] + rad[b] - dist) / r_eff
         rel[(body[a] >= 0) & (body[a] == body[b])] = 0.0
@@ -204,3 +192,20 @@ def max_relative_overlap(scene: Scene):
         if rel[m] > best[0]:
             best = (float(rel[m]), int(a[m]), int(b[m]))
     return best
+
+
+def near_pairs(position, radius, lateral_width=None):
+    """Every pair closer than 2 max radii along y (numpy, no compilation):
+    yields ``(a, b, distance)`` in batches, minimum image in x and z."""
+    order = np.argsort(position[:, 1], kind="stable")
+    y = position[order, 1]
+    reach = 2 * radius.max()
+    for k in range(1, len(order)):
+        close = (y[k:] - y[:-k]) < reach
+        if not close.any():
+            return
+        a, b = order[:-k][close], order[k:][close]
+        dr = position[a] - position[b]
+        if lateral_width is not None:
+            dr[:, [0, 2]] -= lateral_width * np.round(dr[:, [0, 2]] / lateral_width)
+        yield a, b, np.linalg.norm(dr, axis=1)

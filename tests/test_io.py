@@ -1,0 +1,120 @@
+"""Column files: npz and LAMMPS data round trips are exact; bad files are clear errors."""
+
+import numpy as np
+import pytest
+
+import jaxwave as jw
+from jaxwave.column import Column, lattice_bed, piston_layer
+from jaxwave.io import read_column, read_lammps_data, save_column, write_lammps_data, write_lammps_dump
+
+
+@pytest.fixture
+def column():
+    pos, _, rad = lattice_bed(height=0.3, seed=3)
+    layer, rp = piston_layer(float(np.max(pos[:, 1] + rad)), 0.01, 0.15)
+    return Column(position=np.concatenate([pos, layer]), radius=np.r_[rad, rp],
+                  group=np.r_[np.zeros(len(rad), int), np.ones(len(rp), int)], width=0.15,
+                  confining_pressure=1000.0, wall_pressure=998.7, piston_pressure=1001.2,
+                  packing_fraction=0.6412, bed_height=0.29, coordination=5.1, residual_force=1e-4,
+                  material=jw.Material(2.1e10, 0.25, 3200.0), seed=3, info={"seconds": 1.0})
+
+
+def test_npz_round_trip_is_exact(column, tmp_path):
+    back = read_column(save_column(column, tmp_path / "c.npz"))
+    for name in ("position", "radius", "group"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(column, name))
+    for name in ("width", "confining_pressure", "wall_pressure", "piston_pressure", "packing_fraction",
+                 "bed_height", "coordination", "residual_force", "seed"):
+        assert getattr(back, name) == getattr(column, name)
+    assert back.material == column.material and back.info == column.info
+
+
+def test_lammps_data_round_trip_is_exact(column, tmp_path):
+    path = write_lammps_data(column, tmp_path / "c.data")
+    text = path.read_text()
+    assert "Atoms # sphere" in text and f"{column.n_particles} atoms" in text and "2 atom types" in text
+    back = read_lammps_data(path)
+    np.testing.assert_array_equal(back.position, column.position)
+    np.testing.assert_array_equal(back.radius, column.radius)
+    np.testing.assert_array_equal(back.group, column.group)
+    assert back.width == column.width and back.material.density == column.material.density
+
+
+def test_lammps_dump_has_the_fields_ovito_reads(column, tmp_path):
+    frames = np.stack([column.position, column.position + 1e-3])
+    path = write_lammps_dump(tmp_path / "c.dump", frames, column.radius, group=column.group, width=0.15,
+                             timesteps=[0, 4])
+    lines = path.read_text().splitlines()
+    assert lines[0] == "ITEM: TIMESTEP" and lines[1] == "0"
+    assert lines.count("ITEM: ATOMS id type radius x y z vx vy vz") == 2
+    assert lines[3] == str(column.n_particles) and lines[4] == "ITEM: BOX BOUNDS pp ff pp"
+    first = lines[9].split()
+    assert int(first[1]) == 1 and float(first[2]) == column.radius[0] and float(first[4]) == column.position[0, 1]
+
+
+def test_corrupt_truncated_and_wrong_version_files_are_clear_errors(column, tmp_path):
+    good = save_column(column, tmp_path / "c.npz")
+    data = good.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="not a readable jaxwave column"):
+        read_column(tmp_path / "trunc.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip file at all")
+    with pytest.raises(ValueError, match="not a readable jaxwave column"):
+        read_column(tmp_path / "junk.npz")
+    fields = dict(np.load(good))
+    fields["format_version"] = np.array(99)
+    np.savez(tmp_path / "v99.npz", **fields)
+    with pytest.raises(ValueError, match="format version 99; this jaxwave reads version 1"):
+        read_column(tmp_path / "v99.npz")
+    del fields["format_version"]
+    np.savez(tmp_path / "nover.npz", **fields)
+    with pytest.raises(ValueError, match="no format_version"):
+        read_column(tmp_path / "nover.npz")
+
+
+def test_lammps_data_without_radii_or_truncated_is_a_clear_error(column, tmp_path):
+    path = write_lammps_data(column, tmp_path / "c.data")
+    lines = path.read_text().splitlines()
+    atomic = [l.replace("Atoms # sphere", "Atoms # atomic") for l in lines]
+    (tmp_path / "atomic.data").write_text("\n".join(atomic))
+    with pytest.raises(ValueError, match="needs atom_style sphere"):
+        read_lammps_data(tmp_path / "atomic.data")
+    start = lines.index("Atoms # sphere") + 2
+    no_radii = lines[:start] + [" ".join(l.split()[:2] + l.split()[4:]) for l in lines[start:]]
+    (tmp_path / "noradii.data").write_text("\n".join(l.replace("Atoms # sphere", "Atoms") for l in no_radii))
+    with pytest.raises(ValueError, match="a data file without radii"):
+        read_lammps_data(tmp_path / "noradii.data")
+    (tmp_path / "short.data").write_text("\n".join(lines[: start + 10]))
+    with pytest.raises(ValueError, match="truncated"):
+        read_lammps_data(tmp_path / "short.data")
+
+
+def test_lattice_bed_is_reproducible_and_follows_the_paper(tmp_path):
+    a = lattice_bed(height=0.3, seed=7)
+    b = lattice_bed(height=0.3, seed=7)
+    c = lattice_bed(height=0.3, seed=8)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[2], c[2])
+    pos, vel, rad = a
+    assert rad.min() >= 0.01 and rad.max() <= 0.015
+    assert np.linalg.norm(vel, axis=1).max() <= 1.0
+    layers = np.unique(np.round(pos[:, 1], 9))
+    np.testing.assert_allclose(np.diff(layers), 1.01 * 0.03, rtol=1e-12)
+    # N fills a 0.3 m bed at packing fraction 0.64.
+    volume = np.sum(4 / 3 * np.pi * rad**3)
+    assert volume / (0.15**2 * 0.3) == pytest.approx(0.64, rel=0.03)
+    mono = lattice_bed(height=0.3, radii="mono")[2]
+    assert np.all(mono == 0.015)
+    bi = lattice_bed(height=0.3, radii="bi", fraction=0.3)[2]
+    assert set(np.unique(bi)) == {0.01, 0.015} and np.mean(bi == 0.01) == pytest.approx(0.3, abs=0.08)
+    with pytest.raises(ValueError, match="radii must be 'uniform', 'mono' or 'bi'"):
+        lattice_bed(radii="gaussian")
+
+
+def test_piston_is_one_dense_layer_of_quarter_radius_spheres():
+    layer, rp = piston_layer(1.0, 0.01, 0.15)
+    assert np.all(rp == 0.0025) and len(rp) == 30 * 30
+    assert np.all(layer[:, 1] == 1.0 + 0.0025 + 1e-4)
+    xs = np.unique(layer[:, 0])
+    np.testing.assert_allclose(np.diff(xs), 0.005, rtol=1e-12)
