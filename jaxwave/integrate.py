@@ -25,8 +25,9 @@ import numpy as np
 
 from .forces import Contacts, Terms, contact_forces
 from .material import Material
-from .neighbors import (BodyPairs, GrainRows, allocate_body_pairs, allocate_grain_rows,
-                        grain_neighbor_fns, remap_history, update_body_pairs, update_grain_rows)
+from .neighbors import (BodyPairs, GrainRows, allocate_body_pairs, allocate_grain_rows, grain_neighbor_fns,
+                        rebuild_body_pairs, rebuild_grain_rows, remap_history, update_body_pairs,
+                        update_grain_rows)
 from .scene import Kinematic, Scene, Slab
 from .space import column_space, wrap
 
@@ -114,6 +115,7 @@ class Engine:
     init: Callable               # jitted (material, particles, rows, body_rows) -> (State, Record)
     chunk: Callable              # jitted (state, material, particles, n_records=) -> (State, Record)
     forces: Callable             # (state_like, material, particles, mass, with_energy) -> Contacts
+    rows: dict = dataclasses.field(default_factory=dict)   # row templates of the last good run
 
     def particles(self, scene: Scene) -> Particles:
         """The scene's per-particle arrays in this engine's order and dtype."""
@@ -398,16 +400,30 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
 
 def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None,
                        extra: int = 0) -> GrainRows:
-    """Allocate the grain rows (host). ``capacity`` forces the row width; a
-    width that is too small flags overflow (and the run reallocates)."""
+    """The grain rows for ``position``. ``capacity`` forces the row width; a
+    width that is too small flags overflow (and the run reallocates). Without
+    ``capacity`` or ``extra``, the rows of the engine's last good run are
+    rebuilt in place (same shapes: the compiled engine is reused)."""
     n = engine.terms.n_grains
+    if capacity is None and not extra and "grains" in engine.rows:
+        if "rebuild_grains" not in engine.rows:
+            engine.rows["rebuild_grains"] = jax.jit(
+                lambda t, x, r: rebuild_grain_rows(t, x, r, engine.skin, engine.displacement))
+        return engine.rows["rebuild_grains"](engine.rows["grains"], position[:n], radius[:n])
     return allocate_grain_rows(engine.neighbor_fns, position[:n], radius[:n], engine.skin,
                                engine.displacement, width=capacity, extra=extra)
 
 
 def allocate_body_rows(engine: Engine, position, pool=None, width=None):
+    """The rigid-body member rows (None without bodies); see
+    :func:`allocate_neighbors` for the reuse of the last good run's shapes."""
     if not engine.terms.n_bodies:
         return None
     n = engine.terms.n_grains
+    if pool is None and width is None and "bodies" in engine.rows:
+        if "rebuild_bodies" not in engine.rows:
+            engine.rows["rebuild_bodies"] = jax.jit(
+                lambda t, g, m: rebuild_body_pairs(t, engine.displacement, g, m, engine.body_reach))
+        return engine.rows["rebuild_bodies"](engine.rows["bodies"], position[:n], position[n:])
     return allocate_body_pairs(engine.displacement, position[:n], position[n:], engine.body_reach,
                                pool=pool, width=width)

@@ -84,6 +84,17 @@ def allocate_grain_rows(fns, position, radius, skin: float, displacement, width:
     return GrainRows(idx, neighbors, overflow)
 
 
+def rebuild_grain_rows(template: GrainRows, position, radius, skin: float, displacement) -> GrainRows:
+    """Rows for new positions with the widths and jax-md functions of
+    ``template`` (so a jitted caller is not retraced): a forced jax-md
+    rebuild, then compaction. Overflow is flagged as usual."""
+    stale = dataclasses.replace(template.neighbors, reference_position=position + 1e3,
+                                error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
+    neighbors = stale.update(position)
+    idx, overflow = _compact(neighbors, position, radius, skin, displacement, template.idx.shape[1])
+    return GrainRows(idx, neighbors, overflow)
+
+
 def update_grain_rows(rows: GrainRows, position, radius, skin: float, displacement):
     """Rebuild (jax-md update, then compaction) once a grain moved more than
     ``skin / 2`` since the last build. Returns ``(rows, rebuilt)``."""
@@ -162,6 +173,12 @@ def allocate_body_pairs(displacement, grain, member, reach: float, multiplier: f
         width = int(np.ceil(max(counts.max(), 1) * multiplier)) + 2
     idx, overflow = _build_body_pairs(displacement, jnp.asarray(g), jnp.asarray(m), reach, pool, width)
     return BodyPairs(idx, jnp.asarray(g), jnp.asarray(m), overflow, min(pool, len(g)))
+
+
+def rebuild_body_pairs(template: BodyPairs, displacement, grain, member, reach: float) -> BodyPairs:
+    """Member rows for new positions with ``template``'s pool and width."""
+    idx, overflow = _build_body_pairs(displacement, grain, member, reach, template.pool, template.idx.shape[1])
+    return BodyPairs(idx, grain, member, overflow, template.pool)
 
 
 def update_body_pairs(pairs: BodyPairs, displacement, grain, member, reach: float, skin: float):

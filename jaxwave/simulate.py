@@ -193,6 +193,9 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
         records.append(jax.tree_util.tree_map(np.asarray, rec))
         bar.update(n_records * record_every)
     bar.close()
+    engine.rows["grains"] = state.neighbors
+    if state.body_pairs is not None:
+        engine.rows["bodies"] = state.body_pairs
     jax.block_until_ready(state.position)
     wall = _time.perf_counter() - start
     return _result(engine, scene, state, records, n_steps, wall, reallocations)
