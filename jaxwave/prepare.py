@@ -1,5 +1,13 @@
 """``prepare_column``: the paper's bed preparation (§2.1), resumable.
 
+WORK IN PROGRESS (issue 3): the stages run, but on a 0.3 m test column the
+compression stage has not yet reached its rest criterion: after settling,
+the frictionless bed keeps creeping under the piston (KE ~ 3e-2 of the
+elastic energy, piston descending ~1 um per 4000 steps) even though wall
+and piston pressures are within 1 % of P_c. Pre-compressing at 10 kPa and
+unloading to P_c brings the pressures there in ~2 segments; the creep is
+what remains. Not exported from ``jaxwave`` until it converges.
+
 See :mod:`jaxwave.column` for the protocol. Each stage runs fixed-length
 segments; after each one the state goes to the checkpoint file (if given)
 and the stage's rest criterion is tested. A preparation that stops (killed,
