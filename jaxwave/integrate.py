@@ -32,7 +32,7 @@ from .scene import Kinematic, Scene, Slab
 from .space import column_space, wrap
 
 DTYPES = {"f64": jnp.float64, "f32": jnp.float32}
-ERROR_NONE, ERROR_NAN, ERROR_ESCAPED = 0, 1, 2
+ERROR_NAN, ERROR_ESCAPED = 1, 2   # State.error kinds (0: none)
 
 
 @jax.tree_util.register_dataclass

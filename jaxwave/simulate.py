@@ -13,7 +13,6 @@ import dataclasses
 import time as _time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 

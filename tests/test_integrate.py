@@ -1,5 +1,6 @@
 """Velocity Verlet on whole scenes: conservation laws, drives, recovery, errors."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -110,9 +111,7 @@ def test_force_controlled_slab_settles_where_wall_and_slab_forces_balance():
 
 def test_driven_axis_follows_its_path_while_the_others_stay_free(material):
     a, f = 1e-3, 1000.0
-    drive = jw.Kinematic(lambda t: np.array([1.0, 0.0, 0.0]) * a * np.sin(2 * np.pi * f * t) if False
-                         else __import__("jax.numpy").numpy.array([a, 0.0, 0.0]) * __import__("jax.numpy").numpy.sin(2 * np.pi * f * t),
-                         axes="x")
+    drive = jw.Kinematic(lambda t: jnp.array([a, 0.0, 0.0]) * jnp.sin(2 * np.pi * f * t), axes="x")
     scene = jw.Scene(np.array([[0.05, 0.5, 0.05]]), np.array([0.01]), velocity=np.array([[0.0, 0.0, 0.3]]),
                      group=np.array([1]), groups=(drive,), gravity=9.81)
     res = jw.run(scene, material, 1e-6, 500, record_every=50, trajectory=True)
@@ -135,8 +134,7 @@ def test_escaped_grain_is_reported_with_its_step(material):
 def test_nan_is_reported_with_its_step(material):
     scene = jw.Scene(np.array([[0.0, 0.5, 0.0]]), np.array([0.01]),
                      group=np.array([1]),
-                     groups=(jw.Kinematic(lambda t: __import__("jax.numpy").numpy.array(
-                         [0.0, 0.0, 0.0]) + __import__("jax.numpy").numpy.log(0.003 - t), axes="y"),))
+                     groups=(jw.Kinematic(lambda t: jnp.zeros(3) + jnp.log(0.003 - t), axes="y"),))
     with pytest.raises(jw.SimulationError, match="non-finite") as err:
         jw.run(scene, material, 1e-5, 1000, record_every=10)
     assert err.value.step == 300
