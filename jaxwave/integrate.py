@@ -198,21 +198,19 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
     def masses(material, p: Particles):
         m = material.density * p.volume
         for g, given in slab_mass_given.items():
-            members = jnp.asarray(group == g)
             if given is not None:
-                m = jnp.where(members, given / members.sum(), m)
+                members = group == g
+                m = jnp.where(jnp.asarray(members), given / members.sum(), m)
         return m
 
     def body_masses(m):
         return jax.ops.segment_sum(m[n_grains:], jnp.asarray(body_of_member), num_segments=len(body_ids))
 
+    moved_by_force = np.array([g in slab_ids for g in body_ids], float)   # kinematic bodies: 1/M = 0
+
     def member_inverse_mass(m):
-        inv = []
-        for b, g in enumerate(body_ids):
-            inv.append(0.0 if g not in slab_ids else 1.0)
-        inv = jnp.asarray(inv, dtype)[jnp.asarray(body_of_member)]
-        mb = body_masses(m)[jnp.asarray(body_of_member)]
-        return inv / mb
+        member_body = jnp.asarray(body_of_member)
+        return jnp.asarray(moved_by_force, dtype)[member_body] / body_masses(m)[member_body]
 
     def anchors(state_offset, state_velocity, t):
         """Offsets and velocities (G + 1, 3) of every group at time t."""
