@@ -188,6 +188,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
     group_j = jnp.asarray(group)
     prescribed_j = jnp.asarray(prescribed)
     free = jnp.asarray((group == 0)[:, None])
+    spins = jnp.asarray(~prescribed.any(-1, keepdims=True))   # driven and rigid members do not rotate
     body_of_member = np.array([body_ids.index(g) for g in group[n_grains:]], dtype=np.int32)
     body_index = np.full(len(scene.groups) + 1, -1)
     for b, g in enumerate(body_ids):
@@ -276,7 +277,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         omega = None
         if terms.frictional:
             omega = state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None]
-            omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
+            omega = jnp.where(spins, omega, 0.0)
         mb = body_masses(m) if terms.n_bodies else None
         body_v_half = state.body_velocity + slab_mask * (0.5 * dt) * state.body_force / (
             mb[:, None] if terms.n_bodies else 1.0)
@@ -308,7 +309,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         torque = None
         if terms.frictional:
             omega = omega + (0.5 * dt) * c.torque / inertia[:, None]
-            omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
+            omega = jnp.where(spins, omega, 0.0)
             torque = c.torque
 
         # A NaN anywhere reaches y within a step (forces couple the axes); a
@@ -354,15 +355,13 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
 
         return jax.lax.scan(one_record, state, None, length=n_records)
 
-    def init(material: Material, p: Particles, neighbors, body_pairs: BodyPairs | None, history=None,
-             wall_history=None, body_history=None) -> tuple[State, Record]:
+    def init(material: Material, p: Particles, neighbors, body_pairs: BodyPairs | None) -> tuple[State, Record]:
         """State at t = 0 (forces evaluated) and its record."""
         m = masses(material, p)
         position = p.reference
         velocity = p.velocity
         n_b = len(body_ids)
         zeros_b = jnp.zeros((n_b, 3), dtype)
-        offs, vels = anchors(zeros_b, zeros_b, jnp.zeros((), dtype))
         # Slabs start with their members' mean velocity along y.
         body_velocity = zeros_b
         for b, g in enumerate(body_ids):
@@ -372,19 +371,16 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                                                            / members.sum())
         offs, vels = anchors(zeros_b, body_velocity, jnp.zeros((), dtype))
         position, velocity = apply_anchors(p, position, velocity, offs, vels)
-        omega = None
+        omega = history = wall_history = body_history = None
         if terms.frictional:
-            omega = p.angular_velocity
-            omega = jnp.where(free | ~prescribed_j.any(-1, keepdims=True), omega, 0.0)
-            k = neighbors.idx.shape[1]
-            history = jnp.zeros((n_grains, k, 3), dtype) if history is None else history
-            wall_history = jnp.zeros((n_grains, 3), dtype) if wall_history is None else wall_history
+            omega = jnp.where(spins, p.angular_velocity, 0.0)
+            history = jnp.zeros((n_grains, neighbors.idx.shape[1], 3), dtype)
+            wall_history = jnp.zeros((n_grains, 3), dtype)
             if terms.n_bodies:
-                body_history = (jnp.zeros(body_pairs.idx.shape + (3,), dtype)
-                                if body_history is None else body_history)
+                body_history = jnp.zeros(body_pairs.idx.shape + (3,), dtype)
         c = forces((position, velocity, omega, history, wall_history, body_history, neighbors.idx,
                     body_pairs.idx if terms.n_bodies else None), material, p, m, True)
-        # The initial history is the previous run's, not incremented: keep it.
+        # Contacts start with no tangential history: do not keep the increment.
         c = c._replace(history=history, wall_history=wall_history, body_history=body_history)
         f, body_f = total_force(c, velocity, m, jnp.zeros((), dtype))
         state = State(position, velocity, f, omega, c.torque if terms.frictional else None, c.history,
