@@ -36,8 +36,9 @@ RADII = (0.01, 0.015)   # m
 LL_CHONDRITE = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
 
 SETTLE_SPEED = 1e-2     # m/s: settled when every grain is slower (compression brings it to rest)
-REST_ENERGY = 1e-6      # compressed when KE < this x stored elastic energy ...
+REST_FORCE = 1e-3       # compressed when no grain has a net force above this x P_c d_mean^2 ...
 REST_PRESSURE = 0.01    # ... and wall and piston pressures are within 1 % of P_c
+PRECOMPRESSION = 1e4    # Pa: a fresh bed is first compacted at this pressure (if P_c is lower)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -160,12 +161,16 @@ def measure_column(position, radius, group, width, material, pressure):
     piston_bottom = float(np.min(position[~grains, 1] - radius[~grains]))
     contacts = _count_grain_contacts(position[grains], radius[grains], width)
     force = np.asarray(res.state.force)[: int(grains.sum())]     # the engine puts grains first
-    d2 = (2 * radius[grains].mean()) ** 2
     return dict(wall_pressure=float(res.wall_force[0] / area), piston_pressure=float(res.body_force[0, 0] / area),
                 bed_height=piston_bottom,
                 packing_fraction=float(np.sum(4 / 3 * np.pi * radius[grains] ** 3) / (area * piston_bottom)),
                 coordination=2.0 * contacts / int(grains.sum()),
-                residual_force=float(np.max(np.linalg.norm(force, axis=1)) / (pressure * d2)))
+                residual_force=residual_force(force, radius[grains], pressure))
+
+
+def residual_force(force, radius, pressure) -> float:
+    """Largest net force on a grain, ``force`` (n, 3) N, over P d_mean^2."""
+    return float(np.max(np.linalg.norm(force, axis=1)) / (pressure * (2 * np.mean(radius)) ** 2))
 
 
 def _count_grain_contacts(position, radius, width):

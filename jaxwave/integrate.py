@@ -25,6 +25,7 @@ import numpy as np
 
 from .forces import Contacts, Terms, contact_forces
 from .material import Material
+from .observe import Bins, bin_index, bin_observables
 from .neighbors import (BodyPairs, GrainRows, allocate_body_pairs, allocate_grain_rows, grain_neighbor_fns,
                         rebuild_body_pairs, rebuild_grain_rows, remap_history, update_body_pairs,
                         update_grain_rows)
@@ -32,6 +33,7 @@ from .scene import Kinematic, Scene, Slab
 from .space import column_space, wrap
 
 DTYPES = {"f64": jnp.float64, "f32": jnp.float32}
+FIRE_ALPHA, FIRE_SHRINK, FIRE_DELAY = 0.1, 0.99, 5   # FIRE (Bitzek et al. 2006), fixed dt
 ERROR_NAN, ERROR_ESCAPED = 1, 2   # State.error kinds (0: none)
 
 
@@ -45,8 +47,9 @@ class State:
     wall_history (n_grains, 3), body_history (M, K_b, 3): Mindlin
     displacements, m (None without friction). body_offset, body_velocity:
     (B, 3) displacement of each rigid body from its start and its velocity;
-    body_force: (B, 3) total force on each body, N. step: steps taken.
-    error: (3,) int32 ``[first bad step or -1, particle, kind]``.
+    body_force: (B, 3) total force on each body, N. fire: (2,) FIRE mixing
+    alpha and steps since the last uphill step (None without ``minimize``).
+    step: steps taken. error: (3,) int32 ``[first bad step or -1, particle, kind]``.
     """
 
     position: jax.Array
@@ -62,6 +65,7 @@ class State:
     body_force: jax.Array
     neighbors: GrainRows
     body_pairs: BodyPairs | None
+    fire: jax.Array | None
     step: jax.Array
     error: jax.Array
 
@@ -79,6 +83,7 @@ class Record:
     gravitational_energy: jax.Array
     wall_force: jax.Array        # () normal force of the grains on the wall, N
     body_force: jax.Array        # (B,) y force of the grains on each rigid body, N
+    bins: Bins | None = None
     position: jax.Array | None = None
     velocity: jax.Array | None = None
     angular_velocity: jax.Array | None = None
@@ -95,6 +100,9 @@ class Particles:
     reference: jax.Array         # (N, 3) m: start positions (drives and bodies move from here)
     velocity: jax.Array          # (N, 3) m/s at the start
     angular_velocity: jax.Array  # (N, 3) rad/s at the start
+    drives: tuple                # per group: (params, release time s) of its Kinematic drive
+    binned: jax.Array            # (N,) bool: counted in the observation bins
+    bin_width: jax.Array         # () m
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -106,6 +114,7 @@ class Engine:
     dtype: object
     record_every: int
     trajectory: bool
+    n_bins: int
     order: np.ndarray            # internal index -> user index
     cutoff: float
     skin: float
@@ -117,12 +126,17 @@ class Engine:
     forces: Callable             # (state_like, material, particles, mass, with_energy) -> Contacts
     rows: dict = dataclasses.field(default_factory=dict)   # row templates of the last good run
 
-    def particles(self, scene: Scene) -> Particles:
-        """The scene's per-particle arrays in this engine's order and dtype."""
+    def particles(self, scene: Scene, binned=None, bin_width: float = 1.0) -> Particles:
+        """The scene's per-particle arrays in this engine's order and dtype;
+        ``binned``: (N,) bool, the particles the bins count (default none)."""
         o, d = self.order, self.dtype
+        drives = tuple((jnp.asarray(spec.params if spec.takes_params else (), d),
+                        jnp.asarray(np.inf if spec.release is None else spec.release, d)) for spec in scene.groups)
+        binned = np.zeros(len(o), bool) if binned is None else np.asarray(binned, bool)
         return Particles(jnp.asarray(scene.radius[o], d), jnp.asarray(4.0 / 3.0 * np.pi * scene.radius[o] ** 3, d),
                          jnp.asarray(scene.position[o], d), jnp.asarray(scene.velocity[o], d),
-                         jnp.asarray(scene.angular_velocity[o], d))
+                         jnp.asarray(scene.angular_velocity[o], d), drives,
+                         jnp.asarray(binned[o]), jnp.asarray(bin_width, d))
 
 
 def _groups_layout(scene: Scene, order):
@@ -139,7 +153,7 @@ _ENGINES: dict = {}
 
 
 def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
-                trajectory: bool = False, precision: str = "f64", skin: float | None = None,
+                trajectory: bool = False, n_bins: int = 0, precision: str = "f64", skin: float | None = None,
                 capacity_multiplier: float = 1.25) -> Engine:
     """The engine of ``scene``'s structure (see module docstring), cached:
     scenes that differ only in positions, velocities and radii (same N,
@@ -149,18 +163,18 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     lo = min(0.0, float(scene.position[:, 1].min()))
     span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
     key = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
-           float(scene.gravity), float(scene.background_damping), float(scene.height), lo, span,
+           float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
            float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
-           material.damping, material.frictional, float(dt), record_every, trajectory, precision, skin,
+           material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
            capacity_multiplier)
     if key not in _ENGINES:
-        _ENGINES[key] = _build_engine(scene, material, dt, record_every, trajectory, precision, skin,
+        _ENGINES[key] = _build_engine(scene, material, dt, record_every, trajectory, n_bins, precision, skin,
                                       capacity_multiplier)
     return _ENGINES[key]
 
 
 def _build_engine(scene: Scene, material: Material, dt: float, record_every: int, trajectory: bool,
-                  precision: str, skin: float | None, capacity_multiplier: float) -> Engine:
+                  n_bins: int, precision: str, skin: float | None, capacity_multiplier: float) -> Engine:
     dtype = DTYPES[precision]
     rigid = scene.rigid_member
     order = np.argsort(rigid, kind="stable")
@@ -188,7 +202,6 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
     group_j = jnp.asarray(group)
     prescribed_j = jnp.asarray(prescribed)
     free = jnp.asarray((group == 0)[:, None])
-    spins = jnp.asarray(~prescribed.any(-1, keepdims=True))   # driven and rigid members do not rotate
     body_of_member = np.array([body_ids.index(g) for g in group[n_grains:]], dtype=np.int32)
     body_index = np.full(len(scene.groups) + 1, -1)
     for b, g in enumerate(body_ids):
@@ -213,12 +226,15 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         member_body = jnp.asarray(body_of_member)
         return jnp.asarray(moved_by_force, dtype)[member_body] / body_masses(m)[member_body]
 
-    def anchors(state_offset, state_velocity, t):
+    def anchors(p: Particles, state_offset, state_velocity, t):
         """Offsets and velocities (G + 1, 3) of every group at time t."""
         offs, vels = [jnp.zeros(3, dtype)], [jnp.zeros(3, dtype)]
         for g, spec in enumerate(scene.groups, start=1):
             if isinstance(spec, Kinematic):
-                d, v = jax.jvp(lambda s: jnp.asarray(spec.displacement(s), dtype), (t,), (jnp.ones_like(t),))
+                params = p.drives[g - 1][0]
+                path = ((lambda s, spec=spec, params=params: spec.displacement(s, params)) if spec.takes_params
+                        else spec.displacement)
+                d, v = jax.jvp(lambda s, path=path: jnp.asarray(path(s), dtype), (t,), (jnp.ones_like(t),))
                 offs.append(d)
                 vels.append(v)
             else:
@@ -238,12 +254,17 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                 f.append(jnp.zeros(3, dtype))
         return jnp.stack(f) if f else jnp.zeros((0, 3), dtype)
 
-    def apply_anchors(p: Particles, position, velocity, offs, vels):
+    def prescribed_at(p: Particles, t):
+        """(N, 3) bool: the axes prescribed at time t (drives end at their release)."""
+        held = jnp.stack([jnp.asarray(True)] + [t <= release for _, release in p.drives])
+        return prescribed_j & held[group_j][:, None]
+
+    def apply_anchors(p: Particles, position, velocity, offs, vels, t):
         if not scene.groups:
             return position, velocity
+        now = prescribed_at(p, t)
         anchored = wrap(p.reference + offs[group_j], width)
-        return (jnp.where(prescribed_j, anchored, position),
-                jnp.where(prescribed_j, vels[group_j], velocity))
+        return jnp.where(now, anchored, position), jnp.where(now, vels[group_j], velocity)
 
     def forces(state_like, material, p: Particles, m, with_energy):
         position, velocity, omega, history, wall_history, body_history, nbr_idx, body_idx = state_like
@@ -269,6 +290,27 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
     slab_mask = jnp.asarray([[0.0, 1.0, 0.0] if g in slab_ids else [0.0, 0.0, 0.0] for g in body_ids],
                             dtype).reshape(-1, 3)
 
+    def fire(state: State, velocity, f, body_velocity, body_f, m, mb):
+        """FIRE: steer the free velocities towards the accelerations; stop
+        everything after an uphill step (power < 0)."""
+        a = jnp.where(free, f / m[:, None], 0.0)
+        v = jnp.where(free, velocity, 0.0)
+        a_b = slab_mask * body_f / (mb[:, None] if terms.n_bodies else 1.0)
+        v_b = slab_mask * body_velocity
+        power = jnp.sum(f * v) + jnp.sum(body_f * v_b)
+        v_norm = jnp.sqrt(jnp.sum(v**2) + jnp.sum(v_b**2))
+        a_norm = jnp.sqrt(jnp.sum(a**2) + jnp.sum(a_b**2))
+        alpha, since = state.fire[0], state.fire[1]
+        mix = alpha * v_norm / jnp.where(a_norm > 0, a_norm, 1.0)
+        downhill = power > 0
+        keep = jnp.where(downhill, 1.0 - alpha, 0.0)
+        velocity = jnp.where(free, keep * velocity + jnp.where(downhill, mix, 0.0) * a, velocity)
+        body_velocity = jnp.where(slab_mask > 0, keep * body_velocity + jnp.where(downhill, mix, 0.0) * a_b,
+                                  body_velocity)
+        since = jnp.where(downhill, since + 1, 0.0)
+        alpha = jnp.where(downhill, jnp.where(since > FIRE_DELAY, alpha * FIRE_SHRINK, alpha), FIRE_ALPHA)
+        return velocity, body_velocity, jnp.stack([alpha, since])
+
     def step(state: State, material, p: Particles, m, with_energy):
         t = (state.step + 1).astype(dtype) * dt
         inertia = 0.4 * m * p.radius**2
@@ -277,13 +319,14 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         omega = None
         if terms.frictional:
             omega = state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None]
+            spins = ~prescribed_at(p, t).any(-1, keepdims=True)   # driven and rigid members do not rotate
             omega = jnp.where(spins, omega, 0.0)
         mb = body_masses(m) if terms.n_bodies else None
         body_v_half = state.body_velocity + slab_mask * (0.5 * dt) * state.body_force / (
             mb[:, None] if terms.n_bodies else 1.0)
         body_offset = state.body_offset + slab_mask * body_v_half * dt
-        offs, vels = anchors(body_offset, body_v_half, t)
-        position, v_half = apply_anchors(p, position, v_half, offs, vels)
+        offs, vels = anchors(p, body_offset, body_v_half, t)
+        position, v_half = apply_anchors(p, position, v_half, offs, vels, t)
 
         neighbors, rebuilt = update_grain_rows(state.neighbors, position[:n_grains], p.radius[:n_grains],
                                                skin, displacement)
@@ -304,8 +347,11 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         f, body_f = total_force(c, v_half, m, t)
         velocity = v_half + (0.5 * dt) * f / m[:, None]
         body_velocity = body_v_half + slab_mask * (0.5 * dt) * body_f / (mb[:, None] if terms.n_bodies else 1.0)
-        _, vels = anchors(body_offset, body_velocity, t)
-        position, velocity = apply_anchors(p, position, velocity, offs, vels)
+        fire_state = None
+        if scene.minimize:
+            velocity, body_velocity, fire_state = fire(state, velocity, f, body_velocity, body_f, m, mb)
+        _, vels = anchors(p, body_offset, body_velocity, t)
+        position, velocity = apply_anchors(p, position, velocity, offs, vels, t)
         torque = None
         if terms.frictional:
             omega = omega + (0.5 * dt) * c.torque / inertia[:, None]
@@ -322,7 +368,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         error = jnp.where((state.error[0] < 0) & jnp.any(bad), new_error.astype(jnp.int32), state.error)
 
         new = State(position, velocity, f, omega, torque, c.history, c.wall_history, c.body_history,
-                    body_offset, body_velocity, body_f, neighbors, body_pairs, state.step + 1, error)
+                    body_offset, body_velocity, body_f, neighbors, body_pairs, fire_state, state.step + 1, error)
         return new, c
 
     def record(state: State, c: Contacts, p: Particles, m) -> Record:
@@ -340,6 +386,10 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         body_contact = (jax.ops.segment_sum(c.force[n_grains:, 1], jnp.asarray(body_of_member),
                                             num_segments=len(body_ids))
                         if terms.n_bodies else jnp.zeros((0,), dtype))
+        if n_bins:
+            extra["bins"] = bin_observables(
+                bin_index(state.position[:, 1], p.binned, p.bin_width, n_bins), n_bins, m, 0.4 * m * p.radius**2,
+                state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None)
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
                       body_contact, **extra)
 
@@ -369,11 +419,11 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                 members = jnp.asarray(group == g)
                 body_velocity = body_velocity.at[b, 1].set(jnp.sum(jnp.where(members, velocity[:, 1], 0.0))
                                                            / members.sum())
-        offs, vels = anchors(zeros_b, body_velocity, jnp.zeros((), dtype))
-        position, velocity = apply_anchors(p, position, velocity, offs, vels)
+        offs, vels = anchors(p, zeros_b, body_velocity, jnp.zeros((), dtype))
+        position, velocity = apply_anchors(p, position, velocity, offs, vels, jnp.zeros((), dtype))
         omega = history = wall_history = body_history = None
         if terms.frictional:
-            omega = jnp.where(spins, p.angular_velocity, 0.0)
+            omega = jnp.where(prescribed_at(p, 0.0).any(-1, keepdims=True), 0.0, p.angular_velocity)
             history = jnp.zeros((n_grains, neighbors.idx.shape[1], 3), dtype)
             wall_history = jnp.zeros((n_grains, 3), dtype)
             if terms.n_bodies:
@@ -385,10 +435,11 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         f, body_f = total_force(c, velocity, m, jnp.zeros((), dtype))
         state = State(position, velocity, f, omega, c.torque if terms.frictional else None, c.history,
                       c.wall_history, c.body_history, zeros_b, body_velocity, body_f, neighbors,
-                      body_pairs, jnp.zeros((), jnp.int32), jnp.asarray([-1, 0, 0], jnp.int32))
+                      body_pairs, jnp.asarray([FIRE_ALPHA, 0.0], dtype) if scene.minimize else None,
+                      jnp.zeros((), jnp.int32), jnp.asarray([-1, 0, 0], jnp.int32))
         return state, record(state, c, p, m)
 
-    return Engine(terms, float(dt), dtype, record_every, trajectory, order, cutoff, skin, body_reach,
+    return Engine(terms, float(dt), dtype, record_every, trajectory, n_bins, order, cutoff, skin, body_reach,
                   neighbor_fns, displacement, jax.jit(init), jax.jit(chunk, static_argnames="n_records"), forces)
 
 

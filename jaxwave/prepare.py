@@ -1,13 +1,5 @@
 """``prepare_column``: the paper's bed preparation (§2.1), resumable.
 
-WORK IN PROGRESS (issue 3): the stages run, but on a 0.3 m test column the
-compression stage has not yet reached its rest criterion: after settling,
-the frictionless bed keeps creeping under the piston (KE ~ 3e-2 of the
-elastic energy, piston descending ~1 um per 4000 steps) even though wall
-and piston pressures are within 1 % of P_c. Pre-compressing at 10 kPa and
-unloading to P_c brings the pressures there in ~2 segments; the creep is
-what remains. Not exported from ``jaxwave`` until it converges.
-
 See :mod:`jaxwave.column` for the protocol. Each stage runs fixed-length
 segments; after each one the state goes to the checkpoint file (if given)
 and the stage's rest criterion is tested. A preparation that stops (killed,
@@ -18,6 +10,7 @@ same saved states.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -25,34 +18,30 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .column import (HEIGHT, LL_CHONDRITE, RADII, REST_ENERGY, REST_PRESSURE, SETTLE_SPEED, WIDTH, Column,
-                     lattice_bed, measure_column, piston_layer)
+from .column import (HEIGHT, LL_CHONDRITE, PRECOMPRESSION, RADII, REST_FORCE, REST_PRESSURE, SETTLE_SPEED, WIDTH,
+                     Column, lattice_bed, measure_column, piston_layer, residual_force)
 from .material import Material
 from .scene import Scene, Slab
 from .simulate import run
 
-# Settling: dt, background damping (1/s), dashpot restitution, largest impact speed (m/s).
-SETTLE_DT, SETTLE_DAMPING, PREP_RESTITUTION, SETTLE_IMPACT = 5e-6, 4.0, 0.5, 10.0
-COMPRESS_DT = 5e-6
-SEGMENT_STEPS = 20_000
-MAX_SEGMENTS = 400
+# Settling: dt (s), background damping (1/s), dashpot restitution, largest impact speed (m/s), steps per segment.
+SETTLE_DT, SETTLE_DAMPING, SETTLE_RESTITUTION, SETTLE_IMPACT, SETTLE_STEPS = 5e-6, 4.0, 0.5, 10.0, 20_000
+# Compression (FIRE): dt (s), steps per segment, segments allowed per intermediate pressure and in all.
+COMPRESS_DT, COMPRESS_STEPS, STAGE_SEGMENTS, MAX_SEGMENTS = 1e-5, 2_000, 25, 400
 
 
 class PreparationInterrupted(RuntimeError):
     """Raised when ``max_segments`` is reached; the checkpoint holds the state."""
 
 
-def _prep_material(material: Material) -> Material:
-    return Material(material.youngs_modulus, material.poisson_ratio, material.density,
-                    damping="coeff_restitution", damping_coefficient=PREP_RESTITUTION)
-
-
-def compression_damping(pressure: float, height: float) -> float:
-    """Background damping (1/s) near critical for the column's slowest mode:
-    2 omega_1, omega_1 = pi c / (2 H), with c = 64 m/s (P / 100 Pa)^(1/6)
-    (the sound speed of a packed column, DESIGN.md §5)."""
-    c = 64.0 * (pressure / 100.0) ** (1 / 6)
-    return 2 * np.pi * c / (2 * height)
+def compression_schedule(start: float, pressure: float) -> list[float]:
+    """Piston pressures (Pa) of the compression stages: down by decades from
+    ``start`` to ``pressure``, or ``pressure`` alone when it is not lower."""
+    stages = []
+    while start > pressure * (1 + 1e-9):
+        stages.append(start)
+        start /= 10.0
+    return stages + [float(pressure)]
 
 
 class _Checkpoint:
@@ -81,104 +70,125 @@ class _Checkpoint:
 
 def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WIDTH, radii: str = "uniform",
                    r_min: float = RADII[0], r_max: float = RADII[1], fraction: float = 0.5, seed: int = 0,
-                   material: Material | None = None, checkpoint=None, max_segments: int | None = None,
-                   segment_steps: int = SEGMENT_STEPS, progress: bool = True) -> Column:
-    """Prepare a column at confining pressure ``pressure`` (Pa); see
-    :mod:`jaxwave.column` for the protocol.
+                   material: Material | None = None, start: Column | None = None, checkpoint=None,
+                   max_segments: int | None = None, progress: bool = True) -> Column:
+    """Prepare a column at confining pressure ``pressure`` (Pa, 0.1 to 1e6);
+    see :mod:`jaxwave.column` for the protocol.
 
     Args:
       height: target packed bed height, m (sets N). width: L, m.
       radii: "uniform" in [r_min, r_max], "mono" (r_max) or "bi" (r_min with
         number ``fraction``, else r_max). seed: makes it reproducible.
       material: default LL chondrite (E 2.1e10 Pa, nu 0.25, 3200 kg/m^3);
-        preparation adds a restitution-0.5 dashpot, the column keeps this one.
+        settling adds a restitution-0.5 dashpot, the column keeps this one.
+      start: a prepared column to re-compress (skips bed and settling; its
+        grains, radii and material are used, the bed arguments ignored).
       checkpoint: ``.npz`` path: state after every segment, resumed from.
       max_segments: stop with :class:`PreparationInterrupted` after this many
         segments in this call (the checkpoint holds the state).
     """
-    if not 0 < pressure <= 1e6:
-        raise ValueError(f"pressure must be in (0, 1e6] Pa, got {pressure}")
+    if not 0.1 <= pressure <= 1e6:
+        raise ValueError(f"pressure must be in [0.1, 1e6] Pa, got {pressure}")
+    if start is not None:
+        material = start.material
     material = Material(**LL_CHONDRITE) if material is None else material
     args = dict(pressure=float(pressure), height=height, width=width, radii=radii, r_min=r_min, r_max=r_max,
                 fraction=fraction, seed=seed, material=[float(material.youngs_modulus),
                                                         float(material.poisson_ratio), float(material.density)],
-                segment_steps=segment_steps)
-    position, velocity, radius = lattice_bed(height, width, radii, r_min, r_max, fraction, seed)
+                start=None if start is None else hashlib.sha1(start.position.tobytes()).hexdigest())
     ckpt = _Checkpoint(checkpoint, args)
     saved = ckpt.load()
-    state = dict(stage="settle", segment=0, position=position, velocity=velocity,
-                 group=np.zeros(len(radius), np.int64), radius=radius, seconds=0.0, steps=0)
+    if start is None:
+        position, velocity, radius = lattice_bed(height, width, radii, r_min, r_max, fraction, seed)
+        state = dict(stage="settle", position=position, velocity=velocity, radius=radius,
+                     group=np.zeros(len(radius), np.int64))
+        schedule = compression_schedule(max(PRECOMPRESSION, pressure), pressure)
+        ceiling = float(position[:, 1].max() + 10 * r_max)
+    else:
+        width, seed, radii = start.width, start.seed, start.info.get("radii", radii)
+        state = dict(stage="compress", position=start.position, velocity=np.zeros_like(start.position),
+                     radius=start.radius, group=start.group)
+        schedule = compression_schedule(start.confining_pressure, pressure)
+    state.update(segment=0, level=0, stage_segments=0, seconds=0.0, steps=0, settle_steps=0)
     if saved is not None:
         state.update({k: (str(v) if k == "stage" else v) for k, v in saved.items() if k != "args"})
     budget = [max_segments]
-    start = time.perf_counter() - float(state["seconds"])
+    clock = time.perf_counter() - float(state["seconds"])
     bar = tqdm(total=None, unit="segment", disable=not progress, leave=False)
 
-    def segment(scene, mat, dt, impact_speed=None):
+    def segment(scene, mat, dt, n_steps, impact_speed=None):
         if budget[0] is not None:
             if budget[0] <= 0:
                 bar.close()
                 raise PreparationInterrupted(f"stopped after max_segments at stage {state['stage']} "
                                              f"segment {state['segment']}; checkpoint {checkpoint}")
             budget[0] -= 1
-        res = run(scene, mat, dt, segment_steps, record_every=segment_steps // 20, impact_speed=impact_speed)
-        state["segment"] = int(state["segment"]) + 1
-        state["steps"] = int(state["steps"]) + segment_steps
-        bar.set_description(f"{state['stage']} {state['segment']}")
+        res = run(scene, mat, dt, n_steps, record_every=n_steps // 20, impact_speed=impact_speed, progress=False)
+        state.update(position=res.scene.position, velocity=res.scene.velocity, segment=int(state["segment"]) + 1,
+                     steps=int(state["steps"]) + n_steps)
         bar.update(1)
         return res
 
-    prep = _prep_material(material)
-    if state["stage"] == "settle":
-        while True:
-            scene = Scene(state["position"], radius, state["velocity"], lateral_width=width, wall=True,
-                          gravity=9.81, background_damping=SETTLE_DAMPING,
-                          height=float(np.max(position[:, 1]) + 10 * r_max))
-            res = segment(scene, prep, SETTLE_DT, SETTLE_IMPACT)
-            state.update(position=res.scene.position, velocity=res.scene.velocity)
-            settled = np.max(np.linalg.norm(res.scene.velocity, axis=1)) < SETTLE_SPEED
-            if settled:
-                layer, rp = piston_layer(float(np.max(res.scene.position[:, 1] + radius)), r_min, width)
-                state.update(stage="compress", segment=0, position=np.concatenate([res.scene.position, layer]),
-                             velocity=np.zeros((len(radius) + len(rp), 3)),
-                             group=np.r_[np.zeros(len(radius), np.int64), np.ones(len(rp), np.int64)])
-                state["radius"] = radius = np.r_[radius, rp]
-            state["seconds"] = time.perf_counter() - start
-            ckpt.save(**state)
-            if settled:
-                break
-            if int(state["segment"]) >= MAX_SEGMENTS:
-                raise RuntimeError(f"bed did not settle in {MAX_SEGMENTS} segments")
-        settle_steps = int(state["steps"])
-    else:
-        settle_steps = int(saved.get("settle_steps", 0))
-    state["settle_steps"] = settle_steps
+    def save():
+        state["seconds"] = time.perf_counter() - clock
+        ckpt.save(**state)
+
+    settling = Material(material.youngs_modulus, material.poisson_ratio, material.density,
+                        damping="coeff_restitution", damping_coefficient=SETTLE_RESTITUTION)
+    while state["stage"] == "settle":
+        radius = state["radius"]
+        scene = Scene(state["position"], radius, state["velocity"], lateral_width=width, wall=True,
+                      gravity=9.81, background_damping=SETTLE_DAMPING,
+                      height=ceiling)
+        res = segment(scene, settling, SETTLE_DT, SETTLE_STEPS, SETTLE_IMPACT)
+        speed = float(np.max(np.linalg.norm(res.scene.velocity, axis=1)))
+        bar.set_description(f"settle (max speed {speed:.2g} m/s)")
+        if speed < SETTLE_SPEED:
+            layer, rp = piston_layer(float(np.max(state["position"][:, 1] + radius)), r_min, width)
+            state.update(stage="compress", settle_steps=int(state["steps"]),
+                         position=np.concatenate([state["position"], layer]),
+                         velocity=np.zeros((len(radius) + len(rp), 3)), radius=np.r_[radius, rp],
+                         group=np.r_[np.zeros(len(radius), np.int64), np.ones(len(rp), np.int64)])
+        elif int(state["segment"]) >= MAX_SEGMENTS:
+            raise RuntimeError(f"bed did not settle in {MAX_SEGMENTS} segments (max speed {speed:.3g} m/s)")
+        save()
 
     area = width**2
-    group, radius = state["group"], state["radius"]
-    top = float(np.max(state["position"][:, 1] + state["radius"]))
-    damping = compression_damping(pressure, height)
+    elastic = Material(material.youngs_modulus, material.poisson_ratio, material.density)
     while state["stage"] == "compress":
+        group, radius = state["group"], state["radius"]
+        level = int(state["level"])
+        target = schedule[level]
+        top = float(np.max(state["position"][:, 1] + radius))
         scene = Scene(state["position"], radius, state["velocity"], group=group, lateral_width=width, wall=True,
-                      background_damping=damping, groups=(Slab(force=-pressure * area),),
-                      height=top + 2 * height)
-        res = segment(scene, prep, COMPRESS_DT)
-        state.update(position=res.scene.position, velocity=res.scene.velocity)
-        elastic = res.pair_energy[-1] + res.wall_energy[-1]
-        at_rest = (res.kinetic_energy[-1] < REST_ENERGY * elastic
-                   and abs(res.wall_force[-1] / (pressure * area) - 1) < REST_PRESSURE
-                   and abs(res.body_force[-1, 0] / (pressure * area) - 1) < REST_PRESSURE)
-        if at_rest:
+                      groups=(Slab(force=-target * area),), height=top + 2 * top, minimize=True)
+        res = segment(scene, elastic, COMPRESS_DT, COMPRESS_STEPS)
+        state["stage_segments"] = int(state["stage_segments"]) + 1
+        grains = group == 0
+        residual = residual_force(np.asarray(res.state.force)[: int(grains.sum())], radius[grains], target)
+        wall, piston = res.wall_force[-1] / (target * area), res.body_force[-1, 0] / (target * area)
+        bar.set_description(f"compress {target:g} Pa (wall {wall:.4f}, piston {piston:.4f} P, "
+                            f"residual {residual:.1e})")
+        final = level == len(schedule) - 1
+        balanced = (abs(wall - 1) < REST_PRESSURE and abs(piston - 1) < REST_PRESSURE
+                    and residual < (1 if final else 10) * REST_FORCE)
+        if final and balanced:
             state.update(stage="done", velocity=np.zeros_like(state["velocity"]))
-        state["seconds"] = time.perf_counter() - start
-        ckpt.save(**state)
-        if int(state["segment"]) >= MAX_SEGMENTS:
-            raise RuntimeError(f"column did not come to rest at {pressure} Pa in {MAX_SEGMENTS} segments")
+        elif not final and (balanced or int(state["stage_segments"]) >= STAGE_SEGMENTS):
+            state.update(level=level + 1, stage_segments=0)
+        elif int(state["segment"]) >= MAX_SEGMENTS:
+            raise RuntimeError(f"column did not come to rest at {pressure} Pa in {MAX_SEGMENTS} segments "
+                               f"(wall {wall:.4f}, piston {piston:.4f} P_c, residual {residual:.2e})")
+        save()
     bar.close()
 
     measured = measure_column(state["position"], state["radius"], state["group"], width, material, pressure)
-    info = dict(settle_steps=settle_steps, settle_dt=SETTLE_DT, compress_steps=int(state["steps"]) - settle_steps,
-                compress_dt=COMPRESS_DT, compress_damping=round(damping, 3), radii=radii,
+    info = dict(settle_steps=int(state["settle_steps"]), settle_dt=SETTLE_DT,
+                compress_steps=int(state["steps"]) - int(state["settle_steps"]), compress_dt=COMPRESS_DT,
+                compress_pressures=" -> ".join(f"{p:g}" for p in schedule), radii=radii,
                 seconds=round(float(state["seconds"]), 1))
+    if start is not None:
+        info.update(start=f"{start.confining_pressure:g} Pa column", start_seconds=start.info.get("seconds"))
     return Column(position=state["position"], radius=state["radius"], group=state["group"], width=width,
                   confining_pressure=float(pressure), material=material, seed=seed, info=info, **measured)
+

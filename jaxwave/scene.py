@@ -22,25 +22,39 @@ class Kinematic:
     """Members follow ``initial position + displacement(t)`` on ``axes``.
 
     Args:
-      displacement: traceable ``t (s) -> (3,)`` displacement (m); its time
-        derivative (by ``jax.jvp``) is the members' prescribed velocity.
+      displacement: traceable ``t (s) -> (3,)`` displacement (m), or
+        ``(t, params) -> (3,)`` with ``params``; its time derivative (by
+        ``jax.jvp``) is the members' prescribed velocity.
       axes: the prescribed axes, e.g. "x" for a shear drive (y and z stay
         free) or "xyz".
       rigid: the members are one rigid body (a piston of small spheres): they
         do not touch each other and are kept out of the neighbour rows (their
         contacts with other grains go through a short separate pair list).
         Requires ``axes="xyz"``.
+      params: numbers passed to ``displacement`` (amplitude, frequency, ...):
+        traced, so scenes that differ only in them share one compiled engine
+        and derivatives with respect to them exist.
+      release: s: after this time the axes are no longer prescribed (the
+        members move freely); None: never. Traced like ``params``.
     """
 
     displacement: Callable
     axes: str = "xyz"
     rigid: bool = False
+    params: tuple = dataclasses.field(default=None, compare=False)
+    release: float | None = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):
         if not self.axes or set(self.axes) - set("xyz") or len(set(self.axes)) != len(self.axes):
             raise ValueError(f"axes must be a non-empty subset of 'xyz', got {self.axes!r}")
         if self.rigid and sorted(self.axes) != ["x", "y", "z"]:
             raise ValueError(f"a rigid Kinematic group must prescribe axes='xyz', got {self.axes!r}")
+        if self.rigid and self.release is not None:
+            raise ValueError("a rigid Kinematic group cannot be released (release must be None)")
+
+    @property
+    def takes_params(self) -> bool:
+        return self.params is not None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +77,9 @@ class Slab:
 
     rigid = True
     axes = "xyz"
+    params = None
+    release = None
+    takes_params = False
 
 
 def _as_array(name, value, shape, dtype=np.float64):
@@ -93,6 +110,9 @@ class Scene:
       height: upper bound of the domain in y, m; a grain above it (or below
         the wall, or NaN) stops the run with an error naming step and grain.
         Default: the top of the scene plus its extent (at least 10 diameters).
+      minimize: FIRE energy minimisation in place of dynamics (free grains
+        and slabs; Bitzek et al. 2006): the path is not physical, the end
+        state is force balanced. For preparing packings.
     """
 
     position: np.ndarray
@@ -106,6 +126,7 @@ class Scene:
     background_damping: float = 0.0
     angular_velocity: np.ndarray | None = None
     height: float | None = None
+    minimize: bool = False
 
     def __post_init__(self):
         position = np.asarray(self.position, dtype=np.float64)

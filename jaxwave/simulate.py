@@ -20,6 +20,7 @@ from .integrate import (DTYPES, ERROR_NAN, Engine, State, allocate_body_rows, al
                         make_engine)
 from .material import Material, hertz_collision_time
 from .neighbors import neighbor_path, remap_history
+from .observe import Bins, BinSpec
 from .scene import Scene
 
 # dt must resolve a collision: at least this many steps per Hertz contact.
@@ -42,6 +43,8 @@ class RunResult:
     gravitational_energy (T,) J; wall_force (T,) N (grains on the wall);
     body_force (T, B) N (grains on each rigid body, along y). With
     ``trajectory=True``: position, velocity, angular_velocity (T, N, 3).
+    With ``bins``: ``bins``, a :class:`~jaxwave.observe.Bins` of (T, n_bins)
+    arrays.
     Record 0 is the initial state. ``scene``: the final state as a Scene (to
     continue a run); ``state``: the engine state (internal order).
     """
@@ -57,6 +60,7 @@ class RunResult:
     position: np.ndarray | None
     velocity: np.ndarray | None
     angular_velocity: np.ndarray | None
+    bins: Bins | None
     scene: Scene
     state: State
     n_steps: int
@@ -131,7 +135,8 @@ def _grow(engine: Engine, state: State, radius, grains: bool, bodies: bool) -> S
 def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
         trajectory: bool = False, precision: str = "f64", skin: float | None = None,
         neighbor_capacity: int | None = None, chunk_steps: int = 2000,
-        impact_speed: float | None = None, progress: bool | None = None) -> RunResult:
+        impact_speed: float | None = None, bins: BinSpec | None = None,
+        progress: bool | None = None) -> RunResult:
     """Integrate ``scene`` for ``n_steps`` steps of ``dt`` (s).
 
     Args:
@@ -143,6 +148,7 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
       neighbor_capacity: force the initial row width (overflow is recovered).
       chunk_steps: steps per jitted chunk (between host checks).
       impact_speed: for the timestep check, m/s (see :func:`check_timestep`).
+      bins: record per-bin observables (:mod:`jaxwave.observe`) at every record.
       progress: a progress bar over the chunks (default: runs over 1e8
         particle-steps).
     """
@@ -159,9 +165,10 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     check_timestep(scene, material, dt, impact_speed)
 
     engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
-                         precision=precision, skin=skin)
+                         n_bins=0 if bins is None else bins.n_bins, precision=precision, skin=skin)
     material = material.astype(engine.dtype)
-    particles = engine.particles(scene)
+    particles = (engine.particles(scene) if bins is None
+                 else engine.particles(scene, bins.members, bins.height / bins.n_bins))
     start = _time.perf_counter()
     nbrs = allocate_neighbors(engine, particles.reference, particles.radius, capacity=neighbor_capacity)
     pairs = allocate_body_rows(engine, particles.reference)
@@ -227,4 +234,4 @@ def _result(engine: Engine, scene: Scene, state: State, records, n_steps, wall, 
     return RunResult(rec.time, rec.kinetic_energy, rec.rotational_energy, rec.pair_energy,
                      rec.wall_energy, rec.gravitational_energy, rec.wall_force, rec.body_force,
                      per_particle["position"], per_particle["velocity"], per_particle["angular_velocity"],
-                     scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations)
+                     rec.bins, scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations)
