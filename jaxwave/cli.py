@@ -1,9 +1,50 @@
-"""The ``jaxwave`` command."""
+"""The ``jaxwave`` command: demo, prepare, info, pulse."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from pathlib import Path
+
+
+def _prepare(args):
+    from .column import RADII
+    from .io import save_column
+    from .prepare import prepare_column
+    r_min, r_max = args.r_min if args.r_min else RADII[0], args.r_max if args.r_max else RADII[1]
+    column = prepare_column(args.pressure, height=args.height, radii=args.radii, r_min=r_min, r_max=r_max,
+                            fraction=args.fraction, seed=args.seed, checkpoint=args.checkpoint)
+    save_column(column, args.out)
+    print(column.summary())
+    print(f"written to {args.out}")
+
+
+def _info(args):
+    from .seeds import load_column
+    print(load_column(args.column).summary())
+
+
+def _pulse(args):
+    from .plot import plot_energies, plot_envelopes
+    from .pulse import pulse
+    res = pulse(args.column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
+                dt=args.dt, record_every=args.record_every, n_periods=args.n_periods, precision=args.precision,
+                progress=True)
+    summary = dict(column=str(args.column), **res.summary())
+    text = json.dumps(summary, indent=2)
+    if args.json == "-":
+        print(text)
+    elif args.json:
+        Path(args.json).write_text(text + "\n")
+    if args.plots:
+        out = Path(args.plots)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_energies(res, out / f"energies-{args.kind}.png")
+        plot_envelopes([res], out / f"envelopes-{args.kind}.png")
+    if args.json != "-":
+        print(f"{args.kind} pulse, A = {args.amplitude:g}: wave speed {summary['wave_speed']} m/s (bins 16-7), "
+              f"fit {summary['wave_speed_fit']} m/s; {res.wall_seconds:.1f} s", file=sys.stderr)
 
 
 def main(argv=None):
@@ -11,10 +52,40 @@ def main(argv=None):
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="engine demo: Hertz collisions and a settling column")
     demo.add_argument("--out", type=Path, default=Path("jaxwave-demo"), help="output folder")
+
+    prep = sub.add_parser("prepare", help="prepare a column at a confining pressure (paper §2.1)")
+    prep.add_argument("--pressure", type=float, required=True, help="confining pressure P_c, Pa (0.1-1e6)")
+    prep.add_argument("--seed", type=int, default=0)
+    prep.add_argument("--height", type=float, default=1.82, help="packed bed height, m (sets N)")
+    prep.add_argument("--radii", choices=("uniform", "mono", "bi"), default="uniform")
+    prep.add_argument("--r-min", type=float, default=None, help="m (default 0.01)")
+    prep.add_argument("--r-max", type=float, default=None, help="m (default 0.015)")
+    prep.add_argument("--fraction", type=float, default=0.5, help="bidisperse: number fraction of r_min")
+    prep.add_argument("--checkpoint", type=Path, default=None, help="resume file (.npz)")
+    prep.add_argument("--out", type=Path, required=True, help="column file (.npz)")
+
+    info = sub.add_parser("info", help="print a column's summary")
+    info.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
+
+    pul = sub.add_parser("pulse", help="send a P or S pulse (or a constant-speed compression) into a column")
+    pul.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
+    pul.add_argument("--kind", choices=("P", "S", "compression"), default="P")
+    pul.add_argument("--amplitude", type=float, default=1e-3, help="m (piston speed m/s for compression)")
+    pul.add_argument("--period", type=float, default=42e-6, help="s")
+    pul.add_argument("--n-periods", type=int, default=1, help="> 1: a continuous sine input")
+    pul.add_argument("--duration", type=float, default=4e-3, help="s")
+    pul.add_argument("--dt", type=float, default=1e-6, help="s")
+    pul.add_argument("--record-every", type=int, default=4)
+    pul.add_argument("--precision", choices=("f64", "f32"), default="f64")
+    pul.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
+    pul.add_argument("--plots", default=None, help="folder for the energy and envelope figures")
+
     args = parser.parse_args(argv)
     if args.command == "demo":
         from .demo import main as demo_main
         demo_main(args.out)
+    else:
+        {"prepare": _prepare, "info": _info, "pulse": _pulse}[args.command](args)
 
 
 if __name__ == "__main__":

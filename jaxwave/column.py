@@ -35,10 +35,10 @@ HEIGHT = 1.82           # m, the paper's packed bed
 RADII = (0.01, 0.015)   # m
 LL_CHONDRITE = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
 
-SETTLE_SPEED = 1e-2     # m/s: settled when every grain is slower (compression brings it to rest)
-REST_FORCE = 1e-3       # compressed when no grain has a net force above this x P_c d_mean^2 ...
+SETTLE_SPEED = 0.1      # m/s: settled when every grain is slower (compression brings it to rest)
+REST_FORCE = 2e-2       # compressed when no grain has a net force above this x P_c d_mean^2 ...
 REST_PRESSURE = 0.01    # ... and wall and piston pressures are within 1 % of P_c
-PRECOMPRESSION = 1e4    # Pa: a fresh bed is first compacted at this pressure (if P_c is lower)
+PRECOMPRESSION = 5e4    # Pa: a fresh bed is first compacted at this pressure (if P_c is lower)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -178,3 +178,50 @@ def _count_grain_contacts(position, radius, width):
 
 
 
+
+
+def _hertz_overlap(force, r_eff, e_eff):
+    """Overlap (m) at which a Hertz contact carries ``force`` (N), eq. (4)."""
+    return (3 * force / (4 * e_eff * np.sqrt(r_eff))) ** (2 / 3)
+
+
+def chain_column(pressure: float, n_layers: int = 40, n_side: int = 3, radius: float = 0.01,
+                 material: Material | None = None) -> Column:
+    """An exactly force-balanced column for validation: ``n_side`` x ``n_side``
+    vertical chains of ``n_layers`` equal grains (2.2 radii apart across, so
+    chains do not touch), on the wall, each under one piston sphere of radius
+    r/4, every contact carrying P_c a^2 (a = L / n_side). A small-amplitude
+    P pulse travels at :func:`chain_sound_speed`."""
+    material = Material(**LL_CHONDRITE) if material is None else material
+    from .material import effective_modulus
+    e_eff = float(effective_modulus(material))
+    a = 2.2 * radius
+    width = n_side * a
+    force = pressure * a**2
+    rp = radius / 4
+    step = 2 * radius - _hertz_overlap(force, radius / 2, e_eff)
+    y = radius - _hertz_overlap(force, radius, e_eff) + step * np.arange(n_layers)
+    y_piston = y[-1] + radius + rp - _hertz_overlap(force, radius * rp / (radius + rp), e_eff)
+    across = (np.arange(n_side) + 0.5) * a
+    xs, zs = np.meshgrid(across, across, indexing="ij")
+    xs, zs = xs.reshape(-1), zs.reshape(-1)
+    grains = np.stack([np.repeat(xs, n_layers), np.tile(y, n_side**2), np.repeat(zs, n_layers)], -1)
+    piston = np.stack([xs, np.full(n_side**2, y_piston), zs], -1)
+    position = np.concatenate([grains, piston])
+    radii = np.r_[np.full(len(grains), radius), np.full(len(piston), rp)]
+    group = np.r_[np.zeros(len(grains), np.int64), np.ones(len(piston), np.int64)]
+    measured = measure_column(position, radii, group, width, material, pressure)
+    return Column(position=position, radius=radii, group=group, width=width, confining_pressure=float(pressure),
+                  material=material, seed=0, info={"kind": f"{n_side}x{n_side} Hertz chains"}, **measured)
+
+
+def chain_sound_speed(pressure: float, radius: float = 0.01, material: Material | None = None) -> float:
+    """Long-wavelength sound speed (m/s) of the chains of :func:`chain_column`:
+    spacing x sqrt(k / m), with k = 3/2 F / delta the contact stiffness."""
+    material = Material(**LL_CHONDRITE) if material is None else material
+    from .material import effective_modulus
+    a = 2.2 * radius
+    force = pressure * a**2
+    delta = _hertz_overlap(force, radius / 2, float(effective_modulus(material)))
+    mass = float(material.density) * 4 / 3 * np.pi * radius**3
+    return (2 * radius - delta) * np.sqrt(1.5 * force / delta / mass)

@@ -42,6 +42,7 @@ class Contacts(NamedTuple):
     body_history: jax.Array | None
     pair_energy: jax.Array | None   # (N,) each contact's U split equally between its two particles
     wall_energy: jax.Array | None   # (n_grains,)
+    virial: jax.Array | None        # (N,) each contact's f_y l_y (N m) split equally between its particles
     wall_force: jax.Array           # () total normal force of the grains on the wall, N
 
 
@@ -107,6 +108,7 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
     force = jnp.sum(f, 1)
     torque = jnp.sum(tq, 1) if terms.frictional else None
     pair_energy = 0.5 * jnp.sum(u, 1) if with_energy else None
+    virial = 0.5 * jnp.sum(f[..., 1] * dr[..., 1], 1) if with_energy else None
 
     wall_energy = None
     wall_force = jnp.zeros((), dtype)
@@ -151,4 +153,8 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
             half = 0.5 * ub
             pair_energy = pair_energy + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
             pair_energy = jnp.concatenate([pair_energy, jnp.sum(half, 1)])
-    return Contacts(force, torque, history, wall_history, body_history, pair_energy, wall_energy, wall_force)
+            half = 0.5 * fb[..., 1] * dr_b[..., 1]
+            virial = virial + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
+            virial = jnp.concatenate([virial, jnp.sum(half, 1)])
+    return Contacts(force, torque, history, wall_history, body_history, pair_energy, wall_energy, virial,
+                    wall_force)

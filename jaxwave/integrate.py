@@ -389,7 +389,8 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         if n_bins:
             extra["bins"] = bin_observables(
                 bin_index(state.position[:, 1], p.binned, p.bin_width, n_bins), n_bins, m, 0.4 * m * p.radius**2,
-                state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None)
+                state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None,
+                c.virial, p.bin_width * (width**2 if width else np.nan))
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
                       body_contact, **extra)
 

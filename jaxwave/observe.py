@@ -24,13 +24,17 @@ class Bins:
 
     tke, rke: translational and rotational kinetic energy (eqs. 9, 8), J;
     ippe: inter-particle potential energy, J; wppe: wall potential energy,
-    J; all (n_bins,). vmax: (n_bins, 3) largest |v_x|, |v_y|, |v_z|, m/s.
+    J; stress: longitudinal contact stress sigma_yy (virial of the
+    grain-grain and grain-piston contacts over the bin volume, compressive
+    positive), Pa; all (n_bins,). vmax: (n_bins, 3) largest |v_x|, |v_y|,
+    |v_z|, m/s.
     """
 
     tke: jax.Array
     rke: jax.Array
     ippe: jax.Array
     wppe: jax.Array
+    stress: jax.Array
     vmax: jax.Array
 
 
@@ -41,9 +45,9 @@ def bin_index(y, binned, bin_width, n_bins: int):
 
 
 def bin_observables(index, n_bins: int, mass, inertia, velocity, angular_velocity, pair_energy,
-                    wall_energy) -> Bins:
+                    wall_energy, virial, bin_volume) -> Bins:
     """Sum (or max) per-particle quantities into bins; ``angular_velocity`` and
-    ``wall_energy`` may be None (no rotation, no wall)."""
+    ``wall_energy`` may be None (no rotation, no wall); ``bin_volume`` m^3."""
     def total(x):
         return jax.ops.segment_sum(x, index, num_segments=n_bins + 1)[:n_bins]
 
@@ -52,7 +56,7 @@ def bin_observables(index, n_bins: int, mass, inertia, velocity, angular_velocit
     rke = zeros if angular_velocity is None else total(0.5 * inertia * jnp.sum(angular_velocity**2, -1))
     wppe = zeros if wall_energy is None else total(jnp.pad(wall_energy, (0, len(mass) - len(wall_energy))))
     vmax = jax.ops.segment_max(jnp.abs(velocity), index, num_segments=n_bins + 1)[:n_bins]
-    return Bins(tke, rke, total(pair_energy), wppe, jnp.maximum(vmax, 0.0))
+    return Bins(tke, rke, total(pair_energy), wppe, total(virial) / bin_volume, jnp.maximum(vmax, 0.0))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -35,3 +35,43 @@ def plot_demo(collisions, settle, weight: float, path: Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_energies(res, path: Path) -> Path:
+    """Paper Fig. 3: the bed's energies (sums over the bins) against time."""
+    b = res.bins
+    tke, rke, ippe, wppe = (x.sum(1) for x in (b.tke, b.rke, b.ippe, b.wppe))
+    ke, pe = tke + rke, ippe + wppe
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    t = res.time * 1e3
+    for y, label, style in [(ke + pe, "TE", "k-"), (ke, "KE", "C0-"), (pe, "PE", "C3-"), (tke, "TKE", "C0--"),
+                            (rke, "RKE", "C2:"), (ippe, "IPPE", "C3--"), (wppe, "WPPE", "C1:")]:
+        ax.plot(t, y, style, label=label, lw=1.2)
+    ax.set_xlabel("time (ms)")
+    ax.set_ylabel("energy (J)")
+    ax.set_title(f"{res.kind} pulse, $P_c$ = {res.confining_pressure:g} Pa, A = {res.amplitude * 1e3:g} mm")
+    ax.legend(ncol=2, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_envelopes(results, path: Path) -> Path:
+    """Paper Fig. 6: per bin, the largest |v_x|, |v_y|, |v_z| over the run,
+    normalised by the largest of all; one panel per result (P, S side by side)."""
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), sharey=True, squeeze=False)
+    for ax, res in zip(axes[0], results):
+        envelope = res.bins.vmax.max(0)                    # (n_bins, 3)
+        envelope = envelope / envelope.max()
+        number = range(1, res.n_bins + 1)
+        for k, (axis, colour) in enumerate(zip("xyz", ("C0", "C3", "C2"))):
+            ax.plot(number, envelope[:, k], "o-", color=colour, ms=3, label=f"$v_{axis}$")
+        ax.set_xlabel("bin (1 = wall, %d = piston)" % res.n_bins)
+        ax.set_title(f"{res.kind} pulse, $P_c$ = {res.confining_pressure:g} Pa, A = {res.amplitude * 1e3:g} mm")
+        ax.legend()
+    axes[0, 0].set_ylabel("max |v| / max over bins and axes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

@@ -25,9 +25,9 @@ from .scene import Scene, Slab
 from .simulate import run
 
 # Settling: dt (s), background damping (1/s), dashpot restitution, largest impact speed (m/s), steps per segment.
-SETTLE_DT, SETTLE_DAMPING, SETTLE_RESTITUTION, SETTLE_IMPACT, SETTLE_STEPS = 5e-6, 4.0, 0.5, 10.0, 20_000
+SETTLE_DT, SETTLE_DAMPING, SETTLE_RESTITUTION, SETTLE_IMPACT, SETTLE_STEPS = 8e-6, 4.0, 0.5, 4.0, 20_000
 # Compression (FIRE): dt (s), steps per segment, segments allowed per intermediate pressure and in all.
-COMPRESS_DT, COMPRESS_STEPS, STAGE_SEGMENTS, MAX_SEGMENTS = 1e-5, 2_000, 25, 400
+COMPRESS_DT, COMPRESS_STEPS, STAGE_SEGMENTS, MAX_SEGMENTS = 1e-5, 2_000, 40, 400
 
 
 class PreparationInterrupted(RuntimeError):
@@ -159,9 +159,10 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
         group, radius = state["group"], state["radius"]
         level = int(state["level"])
         target = schedule[level]
-        top = float(np.max(state["position"][:, 1] + radius))
+        # A fixed ceiling (it is part of the compiled engine's shape): 3 x the bed's height at the start.
+        ceiling = 3.0 * float(height if start is None else start.bed_height)
         scene = Scene(state["position"], radius, state["velocity"], group=group, lateral_width=width, wall=True,
-                      groups=(Slab(force=-target * area),), height=top + 2 * top, minimize=True)
+                      groups=(Slab(force=-target * area),), height=ceiling, minimize=True)
         res = segment(scene, elastic, COMPRESS_DT, COMPRESS_STEPS)
         state["stage_segments"] = int(state["stage_segments"]) + 1
         grains = group == 0

@@ -1,0 +1,157 @@
+"""``pulse``: one wave experiment on a prepared column (paper §2.2, §3).
+
+The run records, every ``record_every`` steps, the whole-column energies
+and the per-bin observables of :mod:`jaxwave.observe`; the result measures
+arrival times and wave speeds (:mod:`jaxwave.wavespeed`) and pressures:
+
+* confining pressure P_c: the column's target pressure;
+* induced pressure (the default estimate, from the contacts): in each bin
+  of the measurement window (bins 7..16) that the pulse reached, the peak of
+  the longitudinal contact stress sigma_yy over the run less its value at
+  t = 0; their mean. Bins the pulse did not reach do not count.
+* induced pressure from the piston: the peak of the grains' force on the
+  piston over L^2, less P_c (what a load cell on the piston would show);
+* stable pressure: P_c + induced pressure (paper §4.2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .column import Column
+from .drive import PERIOD, pulse_scene, validate_drive
+from .material import Material
+from .observe import Bins, BinSpec
+from .simulate import RunResult, run
+from .wavespeed import THRESHOLD, arrival_times, speed_between, speed_fit
+
+DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
+WINDOW = (7, 16)          # bins (from 1) of the measurement window
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PulseResult:
+    """Records of one pulse (SI units). ``time`` (T,) s; ``bins``: per-bin
+    (T, n_bins) ``tke``, ``rke``, ``ippe``, ``wppe``, ``stress`` and
+    ``vmax`` (T, n_bins, 3); ``piston_force`` and ``wall_force`` (T,) N;
+    ``bed_height`` m (the binned height); ``run``: the engine's RunResult."""
+
+    kind: str
+    amplitude: float
+    period: float
+    n_periods: int
+    column: Column
+    time: np.ndarray
+    bins: Bins
+    piston_force: np.ndarray
+    wall_force: np.ndarray
+    bed_height: float
+    run: RunResult
+
+    @property
+    def n_bins(self) -> int:
+        return self.bins.tke.shape[1]
+
+    @property
+    def bin_kinetic_energy(self) -> np.ndarray:
+        """(T, n_bins) translational + rotational KE per bin, J."""
+        return self.bins.tke + self.bins.rke
+
+    def arrival_times(self, method: str = "peak", threshold: float = THRESHOLD) -> np.ndarray:
+        """(n_bins,) s, bin 1 first; NaN where not reached."""
+        return np.asarray(arrival_times(self.time, self.bin_kinetic_energy, method, threshold))
+
+    def wave_speed(self, bins=(16, 7), method: str = "peak") -> float:
+        """m/s between two bins (numbered from 1); NaN if either was not reached."""
+        return float(speed_between(self.arrival_times(method), self.bed_height, bins))
+
+    def wave_speed_fit(self, method: str = "peak") -> float:
+        """m/s from a least-squares fit over every reached bin."""
+        return float(speed_fit(self.arrival_times(method), self.bed_height))
+
+    @property
+    def confining_pressure(self) -> float:
+        return self.column.confining_pressure
+
+    @property
+    def induced_pressure(self) -> float:
+        """Pa, from the contact stress in the measurement window (module docstring)."""
+        lo, hi = WINDOW
+        window = np.zeros(self.n_bins, bool)
+        window[lo - 1:hi] = True
+        window &= ~np.isnan(self.arrival_times())
+        if not window.any():
+            return float("nan")
+        stress = self.bins.stress[:, window]
+        return float(np.mean(stress.max(0) - stress[0]))
+
+    @property
+    def induced_pressure_piston(self) -> float:
+        """Pa: peak force on the piston over L^2, less P_c."""
+        return float(self.piston_force.max() / self.column.width**2 - self.confining_pressure)
+
+    @property
+    def stable_pressure(self) -> float:
+        return self.confining_pressure + self.induced_pressure
+
+    @property
+    def wall_seconds(self) -> float:
+        return self.run.wall_seconds
+
+    @property
+    def n_steps(self) -> int:
+        return self.run.n_steps
+
+    @property
+    def particle_steps_per_second(self) -> float:
+        return self.run.particle_steps_per_second
+
+    def summary(self) -> dict:
+        """The JSON record of the pulse (CLI ``--json``)."""
+        def number(x):
+            return None if not np.isfinite(x) else float(x)
+
+        return {"kind": self.kind, "amplitude": self.amplitude, "period": self.period,
+                "n_periods": self.n_periods, "confining_pressure": self.confining_pressure,
+                "induced_pressure": number(self.induced_pressure),
+                "induced_pressure_piston": number(self.induced_pressure_piston),
+                "stable_pressure": number(self.stable_pressure),
+                "wave_speed": number(self.wave_speed()), "wave_speed_fit": number(self.wave_speed_fit()),
+                "arrival_times": [number(t) for t in self.arrival_times()],
+                "n_particles": self.column.n_particles, "n_steps": self.n_steps,
+                "wall_seconds": self.wall_seconds, "particle_steps_per_second": self.particle_steps_per_second}
+
+
+def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD, duration: float = DURATION,
+          dt: float = DT, record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
+          material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
+          progress: bool | None = None) -> PulseResult:
+    """Send a pulse into ``column`` (a :class:`Column`, a shipped name such
+    as ``"seed-1000Pa"`` or a file path) and record it.
+
+    Args:
+      kind: "P", "S" or "compression" (see :mod:`jaxwave.drive`).
+      amplitude: m (P, S); the piston speed in m/s for "compression".
+      period: s (default 42 us); n_periods > 1: a continuous sine input.
+      duration: s of simulated time; dt: s; record_every: steps per record.
+      n_bins: bins along the bed; precision: "f64" or "f32".
+      material: default the column's.
+      shear_depth: m of grains under the piston an S pulse drives.
+    """
+    from .seeds import load_column
+    if not isinstance(column, Column):
+        column = load_column(column)
+    validate_drive(kind, amplitude, period, dt, n_periods)
+    if not duration > 0:
+        raise ValueError(f"duration must be > 0 s, got {duration}")
+    n_steps = int(round(duration / dt / record_every)) * record_every
+    material = column.material if material is None else material
+    scene = pulse_scene(column, kind, amplitude, period, n_periods, shear_depth)
+    speed = amplitude if kind == "compression" else 2 * np.pi * amplitude / period
+    bins = BinSpec(n_bins, column.bed_height, column.group == 0)
+    res = run(scene, material, dt, n_steps, record_every, precision=precision, bins=bins,
+              impact_speed=max(1.0, 2 * speed), progress=progress)
+    return PulseResult(kind, float(amplitude), float(period), int(n_periods), column, res.time, res.bins,
+                       res.body_force[:, 0], res.wall_force, column.bed_height, res)

@@ -1,0 +1,100 @@
+"""Arrival times and wave speeds from per-bin kinetic energy (paper §3.2).
+
+A bin's arrival time is the time of its largest total kinetic energy
+(``method="peak"``, the paper's), or a differentiable soft peak: the mean
+time weighted by exp(s (E / E_max - 1)) with sharpness s (``"soft"``). A bin
+is *not reached* (NaN) when its largest energy is below ``threshold`` times
+the largest of any bin, or falls on the last record (still rising), and
+the incident front stops where the arrivals, walked from the piston down,
+stop increasing steadily (a later peak in a lower bin is a reflection from
+the wall, not the front): a bin whose delay after the bin above is not
+positive or exceeds ``JUMP`` times the mean delay so far ends the front.
+Bins are
+numbered from 1 (at the wall) to n_bins (at the piston) in the arguments, as
+in the paper. All functions take numpy or jax arrays.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+METHODS = ("peak", "soft")
+THRESHOLD = 1e-3        # a bin whose peak energy is below this x the largest bin's is not reached
+SHARPNESS = 200.0       # of the soft peak
+JUMP = 3.0              # a delay this many times the mean delay above it ends the incident front
+
+
+def reached(energy, threshold: float = THRESHOLD):
+    """(n_bins,) bool: bins the pulse reached (see module docstring)."""
+    energy = jnp.asarray(energy)
+    peak = jnp.max(energy, 0)
+    last = jnp.argmax(energy, 0) == energy.shape[0] - 1
+    return (peak > threshold * jnp.max(peak)) & ~last
+
+
+def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHOLD, sharpness: float = SHARPNESS):
+    """(n_bins,) arrival time of each bin, s (NaN where not reached).
+
+    ``time`` (T,) s; ``energy`` (T, n_bins) total kinetic energy per bin, J.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    time, energy = jnp.asarray(time), jnp.asarray(energy)
+    ok = reached(energy, threshold)
+    if method == "peak":
+        t = time[jnp.argmax(energy, 0)]
+    else:
+        energy = jnp.where(ok, energy, 1.0)        # no gradient through bins that were not reached
+        weight = jnp.exp(sharpness * (energy / jnp.max(energy, 0) - 1.0))
+        t = jnp.sum(time[:, None] * weight, 0) / jnp.sum(weight, 0)
+    return jnp.where(ok & incident_front(jnp.where(ok, t, jnp.nan)), t, jnp.nan)
+
+
+def incident_front(arrivals):
+    """(n_bins,) bool: the bins, contiguous from the piston (the last bin),
+    whose arrivals increase steadily downwards (see module docstring)."""
+    def walk(carry, t):
+        going, previous, total, count = carry
+        delay = t - previous
+        steady = (count < 2) | (delay <= JUMP * total / jnp.maximum(count, 1))
+        keep = going & ~jnp.isnan(t) & ((count < 0) | ((delay > 0) & steady))
+        total = total + jnp.where(keep & (count >= 0), delay, 0.0)
+        return (keep, jnp.where(keep, t, previous), total, count + jnp.where(keep, 1, 0)), keep
+
+    arrivals = jax.lax.stop_gradient(jnp.asarray(arrivals))
+    start = (jnp.asarray(True), jnp.zeros((), arrivals.dtype), jnp.zeros((), arrivals.dtype), jnp.asarray(-1))
+    _, keep = jax.lax.scan(walk, start, arrivals[::-1])
+    return keep[::-1]
+
+
+def bin_centres(n_bins: int, height: float):
+    """(n_bins,) heights of the bin centres above the wall, m."""
+    return (jnp.arange(n_bins) + 0.5) * (height / n_bins)
+
+
+def speed_between(arrivals, height: float, bins=(16, 7)):
+    """Wave speed (m/s) from the arrival times (n_bins,) of two bins
+    (numbered from 1): their centre distance over the time between them."""
+    n_bins = arrivals.shape[0]
+    a, b = bins
+    for k in bins:
+        if not 1 <= k <= n_bins:
+            raise ValueError(f"bins are numbered 1..{n_bins}, got {k}")
+    if a == b:
+        raise ValueError(f"bins must differ, got {bins}")
+    return abs(a - b) * (height / n_bins) / jnp.abs(arrivals[b - 1] - arrivals[a - 1])
+
+
+def speed_fit(arrivals, height: float):
+    """Wave speed (m/s): least squares of bin-centre height on arrival time
+    over the reached bins (NaN with fewer than 3)."""
+    arrivals = jnp.asarray(arrivals)
+    y = bin_centres(arrivals.shape[0], height)
+    ok = ~jnp.isnan(arrivals)
+    n = jnp.sum(ok)
+    t = jnp.where(ok, arrivals, 0.0)
+    t_mean, y_mean = jnp.sum(t) / n, jnp.sum(jnp.where(ok, y, 0.0)) / n
+    cov = jnp.sum(jnp.where(ok, (t - t_mean) * (y - y_mean), 0.0))
+    var = jnp.sum(jnp.where(ok, (t - t_mean) ** 2, 0.0))
+    return jnp.where(n >= 3, jnp.abs(cov / jnp.where(var > 0, var, 1.0)), jnp.nan)

@@ -1,0 +1,26 @@
+"""The same P pulse in LAMMPS and in jaxwave (examples/validate_lammps.py)."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxwave.column import chain_column
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(importlib.util.find_spec("lammps") is None, reason="lammps is not installed")]
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_chain_column_pulse_matches_lammps(friction):
+    from validate_lammps import compare
+    r = compare(chain_column(1000.0, n_layers=60), 1e-5, 42e-6, 2e-3, friction=friction)
+    reached = np.isfinite(r["arrival_lammps"])
+    assert reached.sum() >= 6
+    np.testing.assert_array_equal(np.isfinite(r["arrival_jaxwave"]), reached)
+    np.testing.assert_allclose(r["arrival_jaxwave"][reached], r["arrival_lammps"][reached], rtol=1e-3)
+    np.testing.assert_allclose(r["peak_ke_jaxwave"], r["peak_ke_lammps"], rtol=1e-4)
+    assert r["fit_jaxwave"] == pytest.approx(r["fit_lammps"], rel=1e-3)

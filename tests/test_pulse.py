@@ -1,0 +1,97 @@
+"""Pulses on exactly force-balanced Hertz-chain columns (fast, analytic)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import jaxwave as jw
+from jaxwave.cli import main as cli
+from jaxwave.column import chain_column, chain_sound_speed
+from jaxwave.drive import pulse_scene
+from jaxwave.io import save_column
+
+
+@pytest.fixture(scope="module")
+def chains():
+    return chain_column(1000.0, n_layers=60)
+
+
+def test_small_long_pulse_travels_at_the_chain_sound_speed(chains):
+    # A << static overlap (6e-7 m) and a period long against the contact
+    # time: the linear regime; the group velocity at f = 500 Hz is within
+    # 1.5 % of the long-wave speed (omega / omega_max = 0.17).
+    res = jw.pulse(chains, "P", amplitude=1e-9, period=2e-3, duration=9e-3, dt=5e-6, record_every=2, n_bins=20)
+    c = chain_sound_speed(1000.0)
+    assert res.wave_speed_fit() == pytest.approx(c, rel=0.03)
+    assert res.wave_speed((16, 7)) == pytest.approx(c, rel=0.03)
+
+
+def test_arrivals_increase_away_from_the_piston_and_soft_agrees(chains):
+    res = jw.pulse(chains, "P", amplitude=1e-5, duration=2e-3, n_bins=20)
+    peak, soft = res.arrival_times("peak"), res.arrival_times("soft")
+    reached = ~np.isnan(peak)
+    assert reached.sum() >= 6 and reached[-1]
+    assert np.all(np.diff(peak[reached]) < 0)          # bin 1 at the wall: later arrivals at lower bins
+    assert np.nanmax(np.abs(soft - peak)) <= 4 * 1e-6  # one record interval (4 steps of 1 us)
+    assert res.induced_pressure > 0 and res.induced_pressure_piston > 0
+    assert res.stable_pressure == pytest.approx(1000.0 + res.induced_pressure)
+
+
+def test_piston_work_equals_the_change_of_the_bed_energy(chains):
+    amplitude, period, dt = 2e-6, 42e-6, 1e-7
+    res = jw.pulse(chains, "P", amplitude=amplitude, period=period, duration=1e-4, dt=dt, record_every=1)
+    t = res.time
+    speed = -amplitude * 2 * np.pi / period * np.cos(2 * np.pi * t / period)
+    power = -res.piston_force * speed                  # the piston pushes the grains with -F
+    work = np.r_[0.0, np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(t))]
+    bed = res.bins.tke.sum(1) + res.run.pair_energy + res.run.wall_energy
+    change = bed - bed[0]
+    scale = work.max()
+    during = t < period - dt
+    assert scale > 1e-5
+    assert np.max(np.abs(change[during] - work[during])) < 1e-3 * scale
+    # once the piston holds, the bed's energy is conserved
+    after = t > period + dt
+    assert np.ptp(bed[after]) < 1e-3 * scale
+
+
+def test_s_pulse_drives_the_top_layers_along_x_then_releases_them(chains):
+    amplitude, period = 1e-5, 42e-6
+    scene = pulse_scene(chains, "S", amplitude, period)
+    driven = scene.group == 2
+    assert driven.sum() == 2 * 9                         # two grains (2 diameters) under each piston sphere
+    res = jw.run(scene, chains.material, 1e-6, 80, trajectory=True)
+    x = res.position[:, driven, 0] - chains.position[driven, 0]
+    t = res.time
+    during = t <= period
+    expected = amplitude * np.sin(2 * np.pi * t[during] / period)
+    np.testing.assert_allclose(x[during], expected[:, None] * np.ones(driven.sum()), atol=1e-12)
+    # released with the drive's speed 2 pi A / T (frictionless chains do not hold them)
+    np.testing.assert_allclose(res.velocity[-1, driven, 0], 2 * np.pi * amplitude / period, rtol=1e-5)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"kind": "Q"}, "kind must be one of"),
+    ({"amplitude": 0.0}, "amplitude"),
+    ({"amplitude": -1e-3}, "amplitude"),
+    ({"period": 5e-6}, "period must be at least 10 dt"),
+    ({"duration": 0.0}, "duration"),
+])
+def test_bad_pulse_arguments(chains, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        jw.pulse(chains, **kwargs)
+
+
+def test_cli_pulse_writes_json(chains, tmp_path, capsys):
+    path = save_column(chains, tmp_path / "chains.npz")
+    cli(["pulse", str(path), "--kind", "P", "--amplitude", "1e-5", "--duration", "1e-3", "--json", "-",
+         "--plots", str(tmp_path)])
+    out = json.loads(capsys.readouterr().out)
+    for key in ("kind", "amplitude", "confining_pressure", "induced_pressure", "stable_pressure", "wave_speed",
+                "wave_speed_fit", "arrival_times", "n_particles", "n_steps", "wall_seconds",
+                "particle_steps_per_second"):
+        assert key in out
+    assert len(out["arrival_times"]) == 25 and out["arrival_times"][0] is None and out["arrival_times"][-1] > 0
+    assert (tmp_path / "energies-P.png").stat().st_size > 10_000
+    assert (tmp_path / "envelopes-P.png").stat().st_size > 10_000

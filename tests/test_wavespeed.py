@@ -1,0 +1,61 @@
+"""Arrival times and wave speeds on synthetic per-bin kinetic energy."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxwave.wavespeed import arrival_times, reached, speed_between, speed_fit
+
+
+def synthetic_field(speed=180.0, height=1.8, n_bins=25, dt=4e-6, n=3000, width=60e-6):
+    """Gaussian KE pulses travelling from the piston (top) to the wall at
+    ``speed``, each peak on a record (arrival times on the time grid)."""
+    time = np.arange(n) * dt
+    centre = (np.arange(n_bins) + 0.5) * height / n_bins
+    arrival = np.round((height - centre) / speed / dt) * dt + 20 * dt
+    energy = np.exp(-0.5 * ((time[:, None] - arrival[None]) / width) ** 2) * (1 + 0.1 * np.arange(n_bins))
+    return time, energy, arrival
+
+
+def test_peak_and_soft_arrivals_recover_synthetic_times():
+    time, energy, arrival = synthetic_field()
+    np.testing.assert_allclose(arrival_times(time, energy, "peak"), arrival, rtol=0, atol=1e-15)
+    # a symmetric peak sampled symmetrically: the soft centroid is the peak
+    np.testing.assert_allclose(arrival_times(time, energy, "soft"), arrival, rtol=0, atol=1e-12)
+
+
+def test_wave_speed_from_bins_16_and_7_and_fit():
+    height, n_bins, dt = 1.8, 25, 4e-6
+    speed = 9 * (height / n_bins) / (125 * dt)         # nine bins in exactly 125 records
+    time, energy, arrival = synthetic_field(speed=speed, height=height)
+    arrivals = arrival_times(time, energy)
+    assert float(speed_between(arrivals, height, (16, 7))) == pytest.approx(speed, rel=1e-12)
+    # the rounded grid arrivals scatter around the line: the fit is within rounding of the speed
+    assert float(speed_fit(arrivals, height)) == pytest.approx(speed, rel=1e-2)
+    exact = (height - (np.arange(n_bins) + 0.5) * height / n_bins) / 200.0
+    assert float(speed_fit(exact, height)) == pytest.approx(200.0, rel=1e-12)
+
+
+def test_unreached_bins_are_nan():
+    time, energy, _ = synthetic_field(n=300)            # the pulse reaches only the top bins
+    energy[:, :5] = 1e-9                                # far bins see nothing
+    arrivals = arrival_times(time, energy)
+    assert np.isnan(arrivals[:5]).all()
+    assert not np.isnan(arrivals[-3:]).any()
+    rising = np.isnan(arrivals) & ~np.asarray(reached(energy) | (energy.max(0) < 1e-3 * energy.max()))
+    assert not rising.any()
+    assert np.isnan(float(speed_between(arrivals, 1.8, (16, 2))))
+
+
+def test_soft_arrival_is_differentiable():
+    time, energy, _ = synthetic_field()
+    grad = jax.grad(lambda e: arrival_times(time, e, "soft")[12])(energy)
+    assert np.isfinite(np.asarray(grad)).all() and np.abs(np.asarray(grad)).sum() > 0
+
+
+def test_bad_arguments():
+    time, energy, _ = synthetic_field()
+    with pytest.raises(ValueError, match="method"):
+        arrival_times(time, energy, "median")
+    with pytest.raises(ValueError, match="numbered 1..25"):
+        speed_between(arrival_times(time, energy), 1.8, (26, 7))
