@@ -445,13 +445,13 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
 
 
 def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None,
-                       extra: int = 0) -> GrainRows:
+                       extra: int = 0, fresh: bool = False) -> GrainRows:
     """The grain rows for ``position``. ``capacity`` forces the row width; a
     width that is too small flags overflow (and the run reallocates). Without
-    ``capacity`` or ``extra``, the rows of the engine's last good run are
-    rebuilt in place (same shapes: the compiled engine is reused)."""
+    ``capacity``, ``extra`` or ``fresh``, the rows of the engine's last good
+    run are rebuilt in place (same shapes: the compiled engine is reused)."""
     n = engine.terms.n_grains
-    if capacity is None and not extra and "grains" in engine.rows:
+    if capacity is None and not extra and not fresh and "grains" in engine.rows:
         if "rebuild_grains" not in engine.rows:
             engine.rows["rebuild_grains"] = jax.jit(
                 lambda t, x, r: rebuild_grain_rows(t, x, r, engine.skin, engine.displacement))
@@ -460,13 +460,13 @@ def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = 
                                engine.displacement, width=capacity, extra=extra)
 
 
-def allocate_body_rows(engine: Engine, position, pool=None, width=None):
+def allocate_body_rows(engine: Engine, position, pool=None, width=None, fresh: bool = False):
     """The rigid-body member rows (None without bodies); see
     :func:`allocate_neighbors` for the reuse of the last good run's shapes."""
     if not engine.terms.n_bodies:
         return None
     n = engine.terms.n_grains
-    if pool is None and width is None and "bodies" in engine.rows:
+    if pool is None and width is None and not fresh and "bodies" in engine.rows:
         if "rebuild_bodies" not in engine.rows:
             engine.rows["rebuild_bodies"] = jax.jit(
                 lambda t, g, m: rebuild_body_pairs(t, engine.displacement, g, m, engine.body_reach))

@@ -20,14 +20,22 @@ from tqdm.auto import tqdm
 
 from .column import (HEIGHT, LL_CHONDRITE, PRECOMPRESSION, RADII, REST_FORCE, REST_PRESSURE, SETTLE_SPEED, WIDTH,
                      Column, lattice_bed, measure_column, piston_layer, residual_force)
-from .material import Material
+from .material import Material, hertz_collision_time
 from .scene import Scene, Slab
 from .simulate import run
 
 # Settling: dt (s), background damping (1/s), dashpot restitution, largest impact speed (m/s), steps per segment.
 SETTLE_DT, SETTLE_DAMPING, SETTLE_RESTITUTION, SETTLE_IMPACT, SETTLE_STEPS = 8e-6, 4.0, 0.5, 4.0, 20_000
-# Compression (FIRE): dt (s), steps per segment, segments allowed per intermediate pressure and in all.
+# Compression (FIRE): dt at 50 kPa (s), steps per segment, segments allowed per intermediate pressure and in all.
 COMPRESS_DT, COMPRESS_STEPS, STAGE_SEGMENTS, MAX_SEGMENTS = 1e-5, 2_000, 40, 400
+
+
+def compress_dt(pressure: float) -> float:
+    """FIRE timestep (s) at piston pressure P: a static contact's stiffness
+    grows as P^(1/3), its frequency as P^(1/6), so dt = 1e-5 s (50 kPa / P)^(1/6),
+    at most 3e-5 s (stable with a margin of ~3 at every pressure; FIRE moves
+    grains at mm/s, far below impact speeds)."""
+    return min(3e-5, COMPRESS_DT * (5e4 / pressure) ** (1 / 6))
 
 
 class PreparationInterrupted(RuntimeError):
@@ -123,7 +131,10 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
                 raise PreparationInterrupted(f"stopped after max_segments at stage {state['stage']} "
                                              f"segment {state['segment']}; checkpoint {checkpoint}")
             budget[0] -= 1
-        res = run(scene, mat, dt, n_steps, record_every=n_steps // 20, impact_speed=impact_speed, progress=False)
+        # Rows sized from the segment's own start (reuse_rows=False): a resumed
+        # preparation repeats the uninterrupted one's arithmetic exactly.
+        res = run(scene, mat, dt, n_steps, record_every=n_steps // 20, impact_speed=impact_speed,
+                  reuse_rows=False, progress=False)
         state.update(position=res.scene.position, velocity=res.scene.velocity, segment=int(state["segment"]) + 1,
                      steps=int(state["steps"]) + n_steps)
         bar.update(1)
@@ -163,7 +174,9 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
         ceiling = 3.0 * float(height if start is None else start.bed_height)
         scene = Scene(state["position"], radius, state["velocity"], group=group, lateral_width=width, wall=True,
                       groups=(Slab(force=-target * area),), height=ceiling, minimize=True)
-        res = segment(scene, elastic, COMPRESS_DT, COMPRESS_STEPS)
+        dt = compress_dt(target)
+        t_c = float(hertz_collision_time(elastic, 2 * radius[group == 0].min(), 1.0))
+        res = segment(scene, elastic, dt, COMPRESS_STEPS, impact_speed=min(1.0, (t_c / (10 * dt)) ** 5))
         state["stage_segments"] = int(state["stage_segments"]) + 1
         grains = group == 0
         residual = residual_force(np.asarray(res.state.force)[: int(grains.sum())], radius[grains], target)
@@ -185,7 +198,7 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
 
     measured = measure_column(state["position"], state["radius"], state["group"], width, material, pressure)
     info = dict(settle_steps=int(state["settle_steps"]), settle_dt=SETTLE_DT,
-                compress_steps=int(state["steps"]) - int(state["settle_steps"]), compress_dt=COMPRESS_DT,
+                compress_steps=int(state["steps"]) - int(state["settle_steps"]), compress_dt=compress_dt(pressure),
                 compress_pressures=" -> ".join(f"{p:g}" for p in schedule), radii=radii,
                 seconds=round(float(state["seconds"]), 1))
     if start is not None:

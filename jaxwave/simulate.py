@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 from .integrate import (DTYPES, ERROR_NAN, Engine, State, allocate_body_rows, allocate_neighbors,
                         make_engine)
 from .material import Material, hertz_collision_time
-from .neighbors import neighbor_path, remap_history
+from .neighbors import neighbor_path, rebuild_grain_rows, remap_history
 from .observe import Bins, BinSpec
 from .scene import Scene
 
@@ -113,12 +113,21 @@ def _overflowed(state: State) -> tuple[bool, bool]:
     return grains, bodies
 
 
-def _grow(engine: Engine, state: State, radius, grains: bool, bodies: bool) -> State:
-    """The same state with larger neighbour rows (history carried over)."""
+def _grow(engine: Engine, state: State, overflowed: State, radius, grains: bool, bodies: bool) -> State:
+    """``state`` with larger neighbour rows (history carried over): sized for
+    the denser of ``state`` and ``overflowed`` (where the chunk from ``state``
+    ran out of room), and at least half as wide again as before, so repeated
+    overflows always grow the rows and the jax-md cell capacity."""
     changes = {}
     if grains:
         old = state.neighbors
-        nbrs = allocate_neighbors(engine, state.position, radius, extra=max(4, old.idx.shape[1] // 2))
+        n = engine.terms.n_grains
+        width = old.idx.shape[1] + max(4, old.idx.shape[1] // 2)
+        where = overflowed.position if bool(np.all(np.isfinite(np.asarray(overflowed.position)))) else state.position
+        template = allocate_neighbors(engine, where, radius, capacity=width, extra=width)
+        nbrs = rebuild_grain_rows(template, state.position[:n], radius[:n], engine.skin, engine.displacement)
+        if bool(nbrs.did_overflow):       # denser at the start than where it overflowed
+            nbrs = allocate_neighbors(engine, state.position, radius, capacity=width, extra=width)
         changes["neighbors"] = nbrs
         if state.history is not None:
             changes["history"] = remap_history(old.idx, nbrs.idx, state.history, engine.terms.n_grains)
@@ -135,7 +144,7 @@ def _grow(engine: Engine, state: State, radius, grains: bool, bodies: bool) -> S
 def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
         trajectory: bool = False, precision: str = "f64", skin: float | None = None,
         neighbor_capacity: int | None = None, chunk_steps: int = 2000,
-        impact_speed: float | None = None, bins: BinSpec | None = None,
+        impact_speed: float | None = None, bins: BinSpec | None = None, reuse_rows: bool = True,
         progress: bool | None = None) -> RunResult:
     """Integrate ``scene`` for ``n_steps`` steps of ``dt`` (s).
 
@@ -149,6 +158,10 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
       chunk_steps: steps per jitted chunk (between host checks).
       impact_speed: for the timestep check, m/s (see :func:`check_timestep`).
       bins: record per-bin observables (:mod:`jaxwave.observe`) at every record.
+      reuse_rows: start from the neighbour-row shapes of the engine's last
+        good run (no recompiling). False sizes them from this scene alone, so
+        the result depends on nothing but the arguments, bit for bit (row
+        widths change the order of the force sums).
       progress: a progress bar over the chunks (default: runs over 1e8
         particle-steps).
     """
@@ -170,8 +183,9 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     particles = (engine.particles(scene) if bins is None
                  else engine.particles(scene, bins.members, bins.height / bins.n_bins))
     start = _time.perf_counter()
-    nbrs = allocate_neighbors(engine, particles.reference, particles.radius, capacity=neighbor_capacity)
-    pairs = allocate_body_rows(engine, particles.reference)
+    nbrs = allocate_neighbors(engine, particles.reference, particles.radius, capacity=neighbor_capacity,
+                              fresh=not reuse_rows)
+    pairs = allocate_body_rows(engine, particles.reference, fresh=not reuse_rows)
     reallocations = 0
     while True:
         state, first = engine.init(material, particles, nbrs, pairs)
@@ -179,7 +193,7 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
         if not (grains or bodies):
             break
         reallocations += 1
-        state = _grow(engine, state, particles.radius, grains, bodies)
+        state = _grow(engine, state, state, particles.radius, grains, bodies)
         nbrs, pairs = state.neighbors, state.body_pairs
 
     records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[None], first)]
@@ -193,7 +207,7 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
             if not (grains or bodies):
                 break
             reallocations += 1
-            state = _grow(engine, state, particles.radius, grains, bodies)
+            state = _grow(engine, state, new_state, particles.radius, grains, bodies)
         state = new_state
         _raise_on_error(state, engine, scene)
         records.append(jax.tree_util.tree_map(np.asarray, rec))

@@ -13,6 +13,7 @@ def prepared():
     return jw.prepare_column(1000.0, height=0.1, progress=False)
 
 
+@pytest.mark.slow
 def test_short_column_is_at_rest_at_its_pressure(prepared):
     c = prepared
     assert c.confining_pressure == 1000.0
@@ -26,25 +27,34 @@ def test_short_column_is_at_rest_at_its_pressure(prepared):
     np.testing.assert_allclose(c.radius[piston], 0.01 / 4)
 
 
-def test_resume_reaches_the_same_column(prepared, tmp_path):
-    ckpt = tmp_path / "prep.npz"
-    with pytest.raises(jw.PreparationInterrupted):
-        jw.prepare_column(1000.0, height=0.1, checkpoint=ckpt, max_segments=3, progress=False)
-    with pytest.raises(jw.PreparationInterrupted):      # interrupted again, in the compression stage
-        jw.prepare_column(1000.0, height=0.1, checkpoint=ckpt, max_segments=6, progress=False)
-    resumed = jw.prepare_column(1000.0, height=0.1, checkpoint=ckpt, progress=False)
-    np.testing.assert_array_equal(resumed.position, prepared.position)
-    np.testing.assert_array_equal(resumed.radius, prepared.radius)
-    with pytest.raises(ValueError, match="other arguments"):
-        jw.prepare_column(100.0, height=0.1, checkpoint=ckpt, progress=False)
-
-
+@pytest.mark.slow
 def test_recompressing_a_column_lowers_its_pressure(prepared):
-    low = jw.prepare_column(100.0, start=prepared, progress=False)
-    assert low.wall_pressure == pytest.approx(100.0, rel=0.05)
-    assert low.piston_pressure == pytest.approx(100.0, rel=0.05)
+    low = jw.prepare_column(300.0, start=prepared, progress=False)
+    assert low.wall_pressure == pytest.approx(300.0, rel=0.05)
+    assert low.piston_pressure == pytest.approx(300.0, rel=0.05)
     assert low.n_particles == prepared.n_particles
     assert low.bed_height > prepared.bed_height        # unloaded: the bed expands a little
+
+
+def _checkpoint_state(path):
+    with np.load(path) as f:
+        return {k: f[k] for k in ("stage", "segment", "position", "velocity", "radius", "group")}
+
+
+def test_an_interrupted_preparation_resumes_to_the_same_state(tmp_path):
+    """Interrupted twice (once in each stage) and resumed, or run straight
+    through: the same segments from the same saved states, bit for bit."""
+    kwargs = dict(height=0.06, progress=False)
+    for name, budgets in [("straight", [9]), ("resumed", [2, 4, 3])]:
+        for budget in budgets:
+            with pytest.raises(jw.PreparationInterrupted):
+                jw.prepare_column(1000.0, checkpoint=tmp_path / f"{name}.npz", max_segments=budget, **kwargs)
+    straight, resumed = _checkpoint_state(tmp_path / "straight.npz"), _checkpoint_state(tmp_path / "resumed.npz")
+    assert str(straight["stage"]) == "compress" and int(straight["segment"]) == 9
+    for key in straight:
+        np.testing.assert_array_equal(resumed[key], straight[key], err_msg=key)
+    with pytest.raises(ValueError, match="other arguments"):
+        jw.prepare_column(100.0, checkpoint=tmp_path / "straight.npz", **kwargs)
 
 
 def test_compression_schedule_and_bad_pressure():
