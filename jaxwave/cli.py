@@ -1,4 +1,4 @@
-"""The ``jaxwave`` command: demo, prepare, info, pulse."""
+"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, fit."""
 
 from __future__ import annotations
 
@@ -47,6 +47,33 @@ def _pulse(args):
               f"fit {summary['wave_speed_fit']} m/s; {res.wall_seconds:.1f} s", file=sys.stderr)
 
 
+def _sweep(args):
+    from .sweep import sweep
+    args.out.mkdir(parents=True, exist_ok=True)
+    table = args.out / "sweep.csv"
+    rows = sweep(args.columns.split(","), [float(a) for a in args.amplitudes.split(",")], args.kinds.split(","),
+                 table=table, batch_size=args.batch_size, duration=args.duration, dt=args.dt,
+                 precision=args.precision)
+    print(f"{len(rows)} pulses in {table}")
+
+
+def _fit(args):
+    from inverse.powerlaw import fit_table
+    result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
+                       shared_exponent=args.shared)
+    text = json.dumps(result, indent=2)
+    if args.json == "-":
+        print(text)
+    else:
+        if args.json:
+            Path(args.json).write_text(text + "\n")
+        fits = result["fit"]
+        groups = fits.get("fits", {"all": fits}) if isinstance(fits, dict) else {"all": fits}
+        for name, f in groups.items():
+            print(f"{name}: v = {f['a']:.4g} (+- {f['a_err']:.2g}) m/s x P^{f['b']:.4f} (+- {f['b_err']:.2g}), "
+                  f"n = {f['n']}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="jaxwave", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -80,12 +107,31 @@ def main(argv=None):
     pul.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
     pul.add_argument("--plots", default=None, help="folder for the energy and envelope figures")
 
+    swp = sub.add_parser("sweep", help="every (column, amplitude, kind) pulse, batched, into OUT/sweep.csv")
+    swp.add_argument("--columns", default="seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
+                     help="comma-separated shipped names or files")
+    swp.add_argument("--amplitudes", default="1e-5,5e-5,1e-4,5e-4,1e-3,2e-3,5e-3,1e-2", help="m, comma-separated")
+    swp.add_argument("--kinds", default="P,S")
+    swp.add_argument("--duration", type=float, default=8e-3, help="s")
+    swp.add_argument("--dt", type=float, default=1e-6, help="s")
+    swp.add_argument("--precision", choices=("f64", "f32"), default="f64")
+    swp.add_argument("--batch-size", type=int, default=8)
+    swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
+
+    fit = sub.add_parser("fit", help="fit v = a P^b to a sweep table")
+    fit.add_argument("table", help="CSV with kind, stable_pressure, wave_speed columns")
+    fit.add_argument("--by", default=None, help="fit each value of this column separately (e.g. kind)")
+    fit.add_argument("--pressure", default="stable_pressure", help="pressure column")
+    fit.add_argument("--speed", default="wave_speed_fit", help="speed column")
+    fit.add_argument("--shared", action="store_true", help="with --by: also one exponent shared by all")
+    fit.add_argument("--json", default=None, help="write the fit as JSON to FILE, or '-' for stdout")
+
     args = parser.parse_args(argv)
     if args.command == "demo":
         from .demo import main as demo_main
         demo_main(args.out)
     else:
-        {"prepare": _prepare, "info": _info, "pulse": _pulse}[args.command](args)
+        {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "fit": _fit}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
-"""The engine demo: a head-on Hertz collision and a small column settling
-under gravity, each compared with what the physics says it must give."""
+"""``jaxwave demo``: a Hertz-collision check, then the paper in miniature on
+the shipped seed columns (P and S pulses at 100 Pa - 50 kPa, the results
+table, Figs. 3-7 and the fitted power laws)."""
 
 from __future__ import annotations
 
@@ -11,9 +12,8 @@ import numpy as np
 
 from .material import Material, hertz_collision_time
 from .scene import Scene
+from .column import LL_CHONDRITE
 from .simulate import run
-
-LL_CHONDRITE = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
 
 
 def contact_duration(time, gap):
@@ -43,60 +43,53 @@ def collision(v0: float = 1.0, radius: float = 0.01):
                 energy_excursion=float(np.ptp(res.total_energy) / res.total_energy[0])), res
 
 
-def settling_column(shape=(4, 12, 4), width: float = 0.15, seconds: float = 1.0, seed: int = 0):
-    """Grains on a lattice (spacing 1.01 max diameters, random velocities up
-    to 1 m/s) settle on the wall under gravity with viscous damping."""
-    rng = np.random.default_rng(seed)
-    r_min, r_max = 0.01, 0.015
-    spacing = 1.01 * 2 * r_max
-    axes = [(np.arange(shape[0]) + 0.5) * width / shape[0], r_max * 1.01 + np.arange(shape[1]) * spacing,
-            (np.arange(shape[2]) + 0.5) * width / shape[2]]
-    pos = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    radius = rng.uniform(r_min, r_max, len(pos))
-    speed = rng.uniform(0, 1, len(pos))
-    direction = rng.normal(size=pos.shape)
-    vel = direction / np.linalg.norm(direction, axis=1, keepdims=True) * speed[:, None]
-    mat = Material(**LL_CHONDRITE, damping="coeff_restitution", damping_coefficient=0.5)
-    g = 9.81
-    scene = Scene(pos, radius, vel, lateral_width=width, wall=True, gravity=g, background_damping=8.0)
-    dt = 5e-6
-    n = int(seconds / dt) // 1000 * 1000
-    res = run(scene, mat, dt, n, record_every=1000)
-    weight = float(np.sum(mat.density * 4 / 3 * np.pi * radius**3) * g)
-    top = res.scene.position[:, 1] + radius
-    bed_height = float(np.sort(top)[-max(1, shape[0] * shape[2]) // 2])
-    return dict(n_particles=len(pos), dt=dt, n_steps=n, seconds=seconds,
-                final_kinetic_energy_per_grain=float(res.kinetic_energy[-1] / len(pos)),
-                wall_force=float(res.wall_force[-1]), weight=weight,
-                wall_force_over_weight=float(res.wall_force[-1] / weight),
-                packing_fraction=float(np.sum(4 / 3 * np.pi * radius**3) / (width**2 * bed_height)),
-                particle_steps_per_second=res.particle_steps_per_second,
-                neighbor_path=res.neighbor_path), res
+DEMO_AMPLITUDES = {"P": (5e-4, 1e-3, 2e-3), "S": (1e-3, 2e-3)}   # m
+DEMO_DURATION = {"P": 4e-3, "S": 3e-3}                           # s
 
 
 def main(out: Path):
+    """The paper in miniature on the shipped seed columns: P and S pulses at
+    4 confining pressures, the table, Figs. 3-7 and the fitted laws."""
+    from inverse.powerlaw import fit_power_law_by_kind
+
+    from .plot import plot_energies, plot_envelopes, plot_speed_vs_confining, plot_speed_vs_stable
+    from .pulse import pulses
+    from .seeds import SEED_PRESSURES, seed_name
+    from .sweep import result_row, write_table
+
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    rows, collisions = [], []
-    for v0 in (0.1, 1.0, 10.0):
-        summary, res = collision(v0)
-        rows.append(summary)
-        collisions.append(res)
-    print("Head-on collision of two grains (d = 0.02 m, LL chondrite), undamped:")
-    print(f"  {'v0 m/s':>7} {'eq.(1) t_c s':>13} {'measured s':>11} {'error':>9} {'restitution':>12}")
-    for r in rows:
-        print(f"  {r['v0']:7.2f} {r['eq1_collision_time']:13.4e} {r['measured_duration']:11.4e} "
-              f"{r['relative_error']:9.2e} {r['restitution']:12.6f}")
-    column, settle = settling_column()
-    print(f"\nSettling column: {column['n_particles']} grains, {column['n_steps']} steps of {column['dt']:g} s "
-          f"({column['neighbor_path']}, {column['particle_steps_per_second']:.3g} particle-steps/s)")
-    print(f"  wall force / weight = {column['wall_force_over_weight']:.4f} (1 at rest); "
-          f"KE per grain {column['final_kinetic_energy_per_grain']:.2e} J; "
-          f"packing fraction ~{column['packing_fraction']:.3f}")
-    summary = dict(collisions=rows, settling_column=column, seconds=time.perf_counter() - start)
-    (out / "demo.json").write_text(json.dumps(summary, indent=2))
-    from .plot import plot_demo
-    figure = plot_demo(collisions, settle, column["weight"], out / "demo.png")
-    print(f"\nWrote {out / 'demo.json'} and {figure} in {summary['seconds']:.0f} s")
+    checks = [collision(v0)[0] for v0 in (0.1, 1.0, 10.0)]
+    print("Hertz collision (d = 0.02 m, LL chondrite): duration / eq. (1) - 1 = "
+          + ", ".join(f"{r['relative_error']:.1e} at {r['v0']:g} m/s" for r in checks))
+    rows, keep = [], {}
+    names = [seed_name(p) for p in sorted(SEED_PRESSURES)]
+    for name in names:
+        for kind in ("P", "S"):
+            results = pulses(name, kind, DEMO_AMPLITUDES[kind], duration=DEMO_DURATION[kind], batched=False)
+            for res in results:
+                rows.append(result_row(name, res))
+                print(f"  {name:>13} {kind} A = {res.amplitude * 1e3:4.1f} mm: v = {res.wave_speed_fit():6.1f} m/s, "
+                      f"P_stable = {res.stable_pressure:9.4g} Pa  ({res.wall_seconds:.1f} s)", flush=True)
+                if name == "seed-1000Pa" and res.amplitude == 1e-3:
+                    keep[kind] = res
+    write_table(out / "sweep.csv", rows)
+    joint = fit_power_law_by_kind(rows, pressure_key="stable_pressure", speed_key="wave_speed_fit")
+    (out / "fits.json").write_text(json.dumps(joint.to_dict(), indent=2))
+    figures = [plot_energies(keep["P"], out / "fig3-energies.png"),
+               plot_speed_vs_confining(rows, "P", out / "fig4-p-speed.png"),
+               plot_speed_vs_confining(rows, "S", out / "fig5-s-speed.png"),
+               plot_envelopes([keep["P"], keep["S"]], out / "fig6-envelopes.png"),
+               plot_speed_vs_stable(rows, joint.fits, out / "fig7-speed-vs-stable.png")]
+    print("\nFitted v = a P_stable^b (m/s, Pa):")
+    for kind, f in joint.fits.items():
+        print(f"  {kind}: a = {f.a:.4g} +- {f.a_err:.2g}, b = {f.b:.4f} +- {f.b_err:.4f} (n = {f.n})")
+    if joint.p_value is not None:
+        print(f"  b_P - b_S = {joint.exponent_difference:.4f} +- {joint.exponent_difference_err:.4f} "
+              f"(p = {joint.p_value:.3g})")
+    seconds = time.perf_counter() - start
+    summary = {"collisions": checks, "pulses": len(rows), "fits": joint.to_dict(), "seconds": seconds}
+    (out / "demo.json").write_text(json.dumps(summary, indent=2, default=float))
+    print(f"\nWrote {out / 'sweep.csv'}, {out / 'fits.json'} and {len(figures)} figures to {out} "
+          f"in {seconds:.0f} s")
     return summary
-

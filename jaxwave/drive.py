@@ -4,7 +4,10 @@
   periods, then holds.
 * ``"S"``: the grains within ``shear_depth`` (default 2 max diameters) under
   the piston follow x(t) = x0 + A sin(2 pi f t) for ``n_periods`` periods (x
-  prescribed; y and z free), then are released; the piston holds.
+  prescribed; y and z free), then are released with the drive's last
+  velocity (as LAMMPS atoms leaving a ``fix move``). The piston shears with
+  them (same x(t), then holds at x0): a fixed rough piston would have the
+  driven grains plough through its spheres (overlaps of 0.7 R_eff at A = 1 mm).
 * ``"compression"``: the piston enters at constant speed u (m/s).
 
 ``n_periods`` > 1 gives a continuous sinusoidal input. Amplitude and
@@ -49,11 +52,6 @@ def piston_entry(t, params):
     return jnp.stack([zero, -params[0] * t, zero])
 
 
-def held(t):
-    """A piston that does not move."""
-    return jnp.zeros(3, jnp.result_type(t))
-
-
 def validate_drive(kind: str, amplitude: float, period: float, dt: float, n_periods: int = 1):
     """Raise a clear ValueError for a drive that cannot be run."""
     if kind not in KINDS:
@@ -89,8 +87,8 @@ def pulse_scene(column: Column, kind: str, amplitude: float, period: float = PER
         groups = (Kinematic(piston_pulse, rigid=True, params=params),)
     elif kind == "S":
         group[shear_layer(column, shear_depth)] = 2
-        groups = (Kinematic(held, rigid=True), Kinematic(shear_pulse, axes="x", params=params,
-                                                         release=n_periods * float(period)))
+        groups = (Kinematic(shear_pulse, rigid=True, params=params),
+                  Kinematic(shear_pulse, axes="x", params=params, release=n_periods * float(period)))
     else:
         groups = (Kinematic(piston_entry, rigid=True, params=(float(amplitude),)),)
     top = float(column.position[:, 1].max())

@@ -311,7 +311,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         alpha = jnp.where(downhill, jnp.where(since > FIRE_DELAY, alpha * FIRE_SHRINK, alpha), FIRE_ALPHA)
         return velocity, body_velocity, jnp.stack([alpha, since])
 
-    def step(state: State, material, p: Particles, m, with_energy):
+    def step(state: State, material, p: Particles, m, with_energy, axis_name=None):
         t = (state.step + 1).astype(dtype) * dt
         inertia = 0.4 * m * p.radius**2
         v_half = state.velocity + (0.5 * dt) * state.force / m[:, None]
@@ -329,7 +329,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         position, v_half = apply_anchors(p, position, v_half, offs, vels, t)
 
         neighbors, rebuilt = update_grain_rows(state.neighbors, position[:n_grains], p.radius[:n_grains],
-                                               skin, displacement)
+                                               skin, displacement, axis_name)
         history = state.history
         if terms.frictional:
             history = jax.lax.cond(rebuilt, lambda h: remap_history(state.neighbors.idx, neighbors.idx, h,
@@ -337,7 +337,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         body_pairs, body_history = state.body_pairs, state.body_history
         if terms.n_bodies:
             body_pairs, rebuilt = update_body_pairs(state.body_pairs, displacement, position[:n_grains],
-                                                    position[n_grains:], body_reach, skin)
+                                                    position[n_grains:], body_reach, skin, axis_name)
             if terms.frictional:
                 body_history = jax.lax.cond(
                     rebuilt, lambda h: remap_history(state.body_pairs.idx, body_pairs.idx, h, n_grains),
@@ -394,14 +394,14 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
                       body_contact, **extra)
 
-    def chunk(state: State, material: Material, p: Particles, n_records: int):
+    def chunk(state: State, material: Material, p: Particles, n_records: int, axis_name: str | None = None):
         m = masses(material, p)
 
         def one_record(s, _):
             if record_every > 1:
-                s, _ = jax.lax.scan(lambda s, _: (step(s, material, p, m, False)[0], None), s, None,
+                s, _ = jax.lax.scan(lambda s, _: (step(s, material, p, m, False, axis_name)[0], None), s, None,
                                     length=record_every - 1)
-            s, c = step(s, material, p, m, True)
+            s, c = step(s, material, p, m, True, axis_name)
             return s, record(s, c, p, m)
 
         return jax.lax.scan(one_record, state, None, length=n_records)
@@ -441,7 +441,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         return state, record(state, c, p, m)
 
     return Engine(terms, float(dt), dtype, record_every, trajectory, n_bins, order, cutoff, skin, body_reach,
-                  neighbor_fns, displacement, jax.jit(init), jax.jit(chunk, static_argnames="n_records"), forces)
+                  neighbor_fns, displacement, jax.jit(init), jax.jit(chunk, static_argnames=("n_records", "axis_name")), forces)
 
 
 def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None,

@@ -95,11 +95,21 @@ def rebuild_grain_rows(template: GrainRows, position, radius, skin: float, displ
     return GrainRows(idx, neighbors, overflow)
 
 
-def update_grain_rows(rows: GrainRows, position, radius, skin: float, displacement):
+def any_member(flag, axis_name: str | None):
+    """``flag`` (a bool scalar), or-ed over the members of a ``vmap`` batch
+    named ``axis_name``: one decision for the batch keeps ``lax.cond`` a real
+    branch (a batched predicate would run both branches every step)."""
+    if axis_name is None:
+        return flag
+    return jax.lax.psum(flag.astype(jnp.int32), axis_name) > 0
+
+
+def update_grain_rows(rows: GrainRows, position, radius, skin: float, displacement, axis_name=None):
     """Rebuild (jax-md update, then compaction) once a grain moved more than
-    ``skin / 2`` since the last build. Returns ``(rows, rebuilt)``."""
+    ``skin / 2`` since the last build (in any member of a batch named
+    ``axis_name``). Returns ``(rows, rebuilt)``."""
     d = displacement(position, rows.neighbors.reference_position)
-    rebuild = jnp.max(jnp.sum(d * d, -1)) > (0.5 * skin) ** 2
+    rebuild = any_member(jnp.max(jnp.sum(d * d, -1)) > (0.5 * skin) ** 2, axis_name)
 
     def build(r):
         neighbors = r.neighbors.update(position)
@@ -181,16 +191,17 @@ def rebuild_body_pairs(template: BodyPairs, displacement, grain, member, reach: 
     return BodyPairs(idx, grain, member, overflow, template.pool)
 
 
-def update_body_pairs(pairs: BodyPairs, displacement, grain, member, reach: float, skin: float):
-    """Rebuild the rows if a grain or a member moved more than ``skin / 2``.
+def update_body_pairs(pairs: BodyPairs, displacement, grain, member, reach: float, skin: float, axis_name=None):
+    """Rebuild the rows if a grain or a member moved more than ``skin / 2``
+    (see :func:`update_grain_rows` for ``axis_name``).
 
     Returns ``(pairs, rebuilt)``."""
     def moved(a, b):
         d = displacement(a, b)
         return jnp.max(jnp.sum(d * d, -1))
 
-    rebuild = jnp.maximum(moved(grain, pairs.reference_grain),
-                          moved(member, pairs.reference_member)) > (0.5 * skin) ** 2
+    rebuild = any_member(jnp.maximum(moved(grain, pairs.reference_grain),
+                                     moved(member, pairs.reference_member)) > (0.5 * skin) ** 2, axis_name)
 
     def build(p):
         idx, overflow = _build_body_pairs(displacement, grain, member, reach, p.pool, p.idx.shape[1])

@@ -8,33 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
-
-def plot_demo(collisions, settle, weight: float, path: Path) -> Path:
-    """Left: energy exchange in head-on collisions. Right: a column settling
-    under gravity (``weight``: its total weight, N)."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    for res in collisions:
-        v0 = res.scene.velocity[1, 0] - res.scene.velocity[0, 0]
-        e0 = res.total_energy[0]
-        a.plot(res.time * 1e6, res.kinetic_energy / e0, label=f"KE, $v_0$ = {v0:.1f} m/s")
-        a.plot(res.time * 1e6, res.pair_energy / e0, "--", color=a.lines[-1].get_color(), label="PE")
-    a.set_xlabel("time (µs)")
-    a.set_ylabel("energy / initial energy")
-    a.set_title("Head-on Hertz collision (d = 2 cm)")
-    a.legend(fontsize=7)
-    b.semilogy(settle.time, settle.kinetic_energy, label="kinetic energy")
-    b.set_xlabel("time (s)")
-    b.set_ylabel("kinetic energy (J)")
-    b.set_title(f"Column settling ({settle.scene.n_particles} grains)")
-    c = b.twinx()
-    c.plot(settle.time, settle.wall_force / weight, color="C3", label="wall force / weight")
-    c.set_ylabel("wall force / weight", color="C3")
-    b.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+import numpy as np  # noqa: E402
 
 
 def plot_energies(res, path: Path) -> Path:
@@ -71,6 +45,58 @@ def plot_envelopes(results, path: Path) -> Path:
         ax.set_title(f"{res.kind} pulse, $P_c$ = {res.confining_pressure:g} Pa, A = {res.amplitude * 1e3:g} mm")
         ax.legend()
     axes[0, 0].set_ylabel("max |v| / max over bins and axes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def _series(rows, kind, key):
+    """{amplitude: (confining pressures, values)} for one kind."""
+    out = {}
+    for r in rows:
+        if r["kind"] == kind:
+            out.setdefault(r["amplitude"], []).append((r["confining_pressure"], r[key]))
+    return {a: tuple(np.array(v) for v in zip(*sorted(pts))) for a, pts in sorted(out.items())}
+
+
+def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_fit") -> Path:
+    """Paper Figs. 4 (P) and 5 (S): wave speed against confining pressure, one
+    series per amplitude."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for amplitude, (p, v) in _series(rows, kind, key).items():
+        ax.plot(p, v, "o-", label=f"A = {amplitude * 1e3:g} mm")
+    ax.set_xscale("log")
+    ax.set_xlabel("confining pressure $P_c$ (Pa)")
+    ax.set_ylabel(f"{kind}-wave speed (m/s)")
+    ax.set_title(f"{kind} pulses: speed vs confining pressure")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fit") -> Path:
+    """Paper Fig. 7: log-log wave speed against stable pressure, P and S, with
+    the fitted power laws ``fits`` {kind: PowerLawFit}."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    markers = {"P": "o", "S": "s"}
+    for kind, colour in (("P", "C3"), ("S", "C0")):
+        pts = np.array([(r["stable_pressure"], r[key]) for r in rows if r["kind"] == kind
+                        and np.isfinite(r["stable_pressure"]) and np.isfinite(r[key])])
+        if not len(pts):
+            continue
+        ax.loglog(pts[:, 0], pts[:, 1], markers[kind], color=colour, mfc="none", label=f"{kind} pulses")
+        if kind in fits:
+            f = fits[kind]
+            p = np.geomspace(pts[:, 0].min(), pts[:, 0].max(), 50)
+            ax.loglog(p, f.predict(p), "-", color=colour,
+                      label=f"{kind}: v = {f.a:.3g} P$^{{{f.b:.3f} \\pm {f.b_err:.3f}}}$")
+    ax.set_xlabel("stable pressure $P_c + P_{induced}$ (Pa)")
+    ax.set_ylabel("wave speed (m/s)")
+    ax.set_title("Wave speed vs stable pressure")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

@@ -176,7 +176,7 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
                       groups=(Slab(force=-target * area),), height=ceiling, minimize=True)
         dt = compress_dt(target)
         t_c = float(hertz_collision_time(elastic, 2 * radius[group == 0].min(), 1.0))
-        res = segment(scene, elastic, dt, COMPRESS_STEPS, impact_speed=min(1.0, (t_c / (10 * dt)) ** 5))
+        res = segment(scene, elastic, dt, COMPRESS_STEPS, impact_speed=min(1.0, 0.9 * (t_c / (10 * dt)) ** 5))
         state["stage_segments"] = int(state["stage_segments"]) + 1
         grains = group == 0
         residual = residual_force(np.asarray(res.state.force)[: int(grains.sum())], radius[grains], target)

@@ -24,7 +24,7 @@ from .column import Column
 from .drive import PERIOD, pulse_scene, validate_drive
 from .material import Material
 from .observe import Bins, BinSpec
-from .simulate import RunResult, run
+from .simulate import RunResult, run, run_batch
 from .wavespeed import THRESHOLD, arrival_times, speed_between, speed_fit
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
@@ -140,18 +140,34 @@ def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERI
       material: default the column's.
       shear_depth: m of grains under the piston an S pulse drives.
     """
+    return pulses(column, kind, [amplitude], period, duration, dt, record_every, n_bins, precision, material,
+                  n_periods, shear_depth, progress, batched=False)[0]
+
+
+def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: float = DURATION, dt: float = DT,
+           record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
+           material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
+           progress: bool | None = None, batched: bool = True) -> list[PulseResult]:
+    """Pulses of one kind and several ``amplitudes`` on one column (arguments
+    as :func:`pulse`), run as one ``vmap``-batched program (``batched``) or
+    one after another."""
     from .seeds import load_column
     if not isinstance(column, Column):
         column = load_column(column)
-    validate_drive(kind, amplitude, period, dt, n_periods)
+    amplitudes = [float(a) for a in np.atleast_1d(amplitudes)]
+    for amplitude in amplitudes:
+        validate_drive(kind, amplitude, period, dt, n_periods)
     if not duration > 0:
         raise ValueError(f"duration must be > 0 s, got {duration}")
     n_steps = int(round(duration / dt / record_every)) * record_every
     material = column.material if material is None else material
-    scene = pulse_scene(column, kind, amplitude, period, n_periods, shear_depth)
-    speed = amplitude if kind == "compression" else 2 * np.pi * amplitude / period
+    scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth) for a in amplitudes]
+    fastest = max(amplitudes) if kind == "compression" else 2 * np.pi * max(amplitudes) / period
     bins = BinSpec(n_bins, column.bed_height, column.group == 0)
-    res = run(scene, material, dt, n_steps, record_every, precision=precision, bins=bins,
-              impact_speed=max(1.0, 2 * speed), progress=progress)
-    return PulseResult(kind, float(amplitude), float(period), int(n_periods), column, res.time, res.bins,
-                       res.body_force[:, 0], res.wall_force, column.bed_height, res)
+    options = dict(precision=precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
+    if batched:
+        runs = run_batch(scenes, material, dt, n_steps, record_every, **options)
+    else:
+        runs = [run(scene, material, dt, n_steps, record_every, **options) for scene in scenes]
+    return [PulseResult(kind, a, float(period), int(n_periods), column, res.time, res.bins, res.body_force[:, 0],
+                        res.wall_force, column.bed_height, res) for a, res in zip(amplitudes, runs)]

@@ -9,17 +9,20 @@ left the domain (below the wall, above ``scene.height``), raises
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import time as _time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
 from .integrate import (DTYPES, ERROR_NAN, Engine, State, allocate_body_rows, allocate_neighbors,
                         make_engine)
 from .material import Material, hertz_collision_time
-from .neighbors import neighbor_path, rebuild_grain_rows, remap_history
+from .neighbors import neighbor_path, rebuild_body_pairs, rebuild_grain_rows, remap_history
 from .observe import Bins, BinSpec
 from .scene import Scene
 
@@ -244,8 +247,152 @@ def _result(engine: Engine, scene: Scene, state: State, records, n_steps, wall, 
     final_v = np.asarray(state.velocity, np.float64)[inverse]
     omega = (np.asarray(state.angular_velocity, np.float64)[inverse]
              if state.angular_velocity is not None else None)
-    scene = dataclasses.replace(scene, position=final, velocity=final_v, angular_velocity=omega)
+    # The final state as a Scene, not validated again: a violent drive may
+    # leave overlaps beyond Hertz (a Scene built from it with ``replace`` checks).
+    scene = copy.copy(scene)
+    for name, value in (("position", final), ("velocity", final_v), ("angular_velocity", omega)):
+        object.__setattr__(scene, name, value)
     return RunResult(rec.time, rec.kinetic_energy, rec.rotational_energy, rec.pair_energy,
                      rec.wall_energy, rec.gravitational_energy, rec.wall_force, rec.body_force,
                      per_particle["position"], per_particle["velocity"], per_particle["angular_velocity"],
                      rec.bins, scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations)
+
+
+BATCH = "batch"   # the vmap axis of a batched run
+
+
+def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
+              precision: str = "f64", bins: BinSpec | None = None, impact_speed: float | None = None,
+              chunk_steps: int = 2000, progress: bool | None = None) -> list[RunResult]:
+    """Run scenes of one structure (same N, groups, boundaries: e.g. one column
+    under pulses of different amplitudes) as one ``vmap``-batched program,
+    sharded over all local devices along the batch. Each result is what
+    :func:`run` gives for that scene (to rounding); ``bins`` applies to all.
+    The members share neighbour-row shapes and rebuild together."""
+    scenes = list(scenes)
+    if not scenes:
+        raise ValueError("scenes must hold at least one scene")
+    if precision not in DTYPES:
+        raise ValueError(f"precision must be one of {tuple(DTYPES)}, got {precision!r}")
+    if n_steps < 0 or n_steps % record_every:
+        raise ValueError(f"n_steps ({n_steps}) must be a non-negative multiple of record_every ({record_every})")
+    for scene in scenes:
+        check_timestep(scene, material, dt, impact_speed)
+    n_bins = 0 if bins is None else bins.n_bins
+    engine = make_engine(scenes[0], material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
+    for scene in scenes[1:]:
+        if make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins,
+                       precision=precision) is not engine:
+            raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
+    material = material.astype(engine.dtype)
+    devices = jax.local_devices()
+    size = -(-len(scenes) // len(devices)) * len(devices)      # pad to a multiple of the devices
+    padded = scenes + [scenes[-1]] * (size - len(scenes))
+    members = [engine.particles(s) if bins is None else engine.particles(s, bins.members, bins.height / bins.n_bins)
+               for s in padded]
+    mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
+    sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH))
+    particles = jax.device_put(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members), sharded)
+
+    start = _time.perf_counter()
+    reallocations = 0
+    nbrs, pairs = _batch_rows(engine, particles, None, None, True, True)
+    compiled = engine.rows.setdefault("batch", {})   # batched programs, compiled once per engine
+    if "init" not in compiled:
+        compiled["init"] = jax.jit(jax.vmap(engine.init, in_axes=(None, 0, 0, 0 if pairs is not None else None)))
+    init = compiled["init"]
+    while True:
+        state, first = init(material, particles, nbrs, pairs)
+        grains, bodies = _overflowed_any(state)
+        if not (grains or bodies):
+            break
+        reallocations += 1
+        state = _batch_rows(engine, particles, state, state, grains, bodies)
+        nbrs, pairs = state.neighbors, state.body_pairs
+
+    records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[:, None], first)]
+    if progress is None:
+        progress = size * scenes[0].n_particles * n_steps > 1e8
+    bar = tqdm(total=n_steps, unit="step", disable=not progress, leave=False)
+    for n_records in _chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)):
+        if n_records not in compiled:
+            compiled[n_records] = jax.jit(jax.vmap(
+                functools.partial(engine.chunk, n_records=n_records, axis_name=BATCH),
+                in_axes=(0, None, 0), axis_name=BATCH))
+        while True:
+            new_state, rec = compiled[n_records](state, material, particles)
+            grains, bodies = _overflowed_any(new_state)
+            if not (grains or bodies):
+                break
+            reallocations += 1
+            state = _batch_rows(engine, particles, state, new_state, grains, bodies)
+        state = new_state
+        for k, scene in enumerate(scenes):
+            _raise_on_error(jax.tree_util.tree_map(lambda x, k=k: x[k], state), engine, scene)
+        records.append(jax.tree_util.tree_map(lambda x: np.asarray(x), rec))
+        bar.update(n_records * record_every)
+    bar.close()
+    jax.block_until_ready(state.position)
+    wall = _time.perf_counter() - start
+    out = []
+    for k, scene in enumerate(scenes):
+        member = jax.tree_util.tree_map(lambda x, k=k: x[k], state)
+        mine = [jax.tree_util.tree_map(lambda x, k=k: x[k], r) for r in records]
+        out.append(_result(engine, scene, member, mine, n_steps, wall / len(scenes), reallocations))
+    return out
+
+
+def _overflowed_any(state: State) -> tuple[bool, bool]:
+    grains = bool(np.any(np.asarray(state.neighbors.did_overflow)))
+    bodies = bool(np.any(np.asarray(state.body_pairs.overflow))) if state.body_pairs is not None else False
+    return grains, bodies
+
+
+def _batch_rows(engine: Engine, particles, at: State | None, overflowed: State | None, grains: bool,
+                bodies: bool) -> State | tuple:
+    """Batched neighbour rows with shapes shared by all members. Without
+    ``at``: fresh rows at the start positions, sized from member 0; returns
+    ``(rows, body_rows)``. With ``at`` (a batched state whose chunk
+    ``overflowed``): ``at`` with the overflowing rows regrown (sized from the
+    first member that overflowed, half as wide again) and rebuilt at each
+    member's positions, contact history carried over."""
+    n = engine.terms.n_grains
+    position = particles.reference if at is None else at.position
+    first = 0
+    if overflowed is not None:
+        flags = np.asarray(overflowed.neighbors.did_overflow) if grains else np.zeros(1, bool)
+        first = int(np.argmax(flags)) if flags.any() else 0
+
+    def member(tree, k=first):
+        return jax.tree_util.tree_map(lambda x: x[k], tree)
+
+    nbrs = None if at is None else at.neighbors
+    if at is None or grains:
+        if at is None:
+            template = allocate_neighbors(engine, position[0], particles.radius[0], fresh=True)
+        else:
+            width = at.neighbors.idx.shape[-1]
+            width += max(4, width // 2)
+            where = np.asarray(overflowed.position[first])
+            where = where if np.all(np.isfinite(where)) else np.asarray(position[first])
+            template = allocate_neighbors(engine, where, particles.radius[first], capacity=width, extra=width)
+        nbrs = jax.jit(jax.vmap(lambda x, r: rebuild_grain_rows(template, x[:n], r[:n], engine.skin,
+                                                                engine.displacement)))(position, particles.radius)
+    pairs = None if at is None else at.body_pairs
+    if engine.terms.n_bodies and (at is None or bodies):
+        if at is None:
+            template = allocate_body_rows(engine, position[0], fresh=True)
+        else:
+            old = member(at.body_pairs)
+            template = allocate_body_rows(engine, position[first], pool=2 * old.pool, width=2 * old.idx.shape[1])
+        pairs = jax.jit(jax.vmap(lambda x: rebuild_body_pairs(template, engine.displacement, x[:n], x[n:],
+                                                              engine.body_reach)))(position)
+    if at is None:
+        return nbrs, pairs
+    changes = {"neighbors": nbrs, "body_pairs": pairs}
+    remap = jax.vmap(lambda old, new, h: remap_history(old, new, h, n))
+    if grains and at.history is not None:
+        changes["history"] = remap(at.neighbors.idx, nbrs.idx, at.history)
+    if bodies and at.body_history is not None:
+        changes["body_history"] = remap(at.body_pairs.idx, pairs.idx, at.body_history)
+    return dataclasses.replace(at, **changes)
