@@ -2,7 +2,9 @@
 
 Runs the same column and the same P pulse in LAMMPS (``pair_style granular``
 ``hertz/material``, frictionless, no damping; a ``wall/gran`` plane at
-y = 0; the piston moved by ``fix move variable``; per-bin translational KE
+y = 0; the piston moved as one body by ``fix move variable`` with all
+three axes given (a NULL axis would let each piston sphere be pushed
+sideways by the grains); per-bin translational KE
 from ``compute chunk/atom bin/1d`` + ``fix ave/chunk``) and in jaxwave, and
 prints the per-bin arrival times side by side and both wave speeds.
 
@@ -77,7 +79,8 @@ fix wall bed wall/gran granular hertz/material {e!r} 0.0 {nu!r} {tangential} dam
 fix integrate bed nve/sphere
 variable dy equal "(time*{1 / period!r} < 1) * (-{amplitude!r}*sin(2*PI*time/{period!r}))"
 variable vy equal "(time*{1 / period!r} < 1) * (-{amplitude!r}*2*PI/{period!r}*cos(2*PI*time/{period!r}))"
-fix drive piston move variable NULL v_dy NULL NULL v_vy NULL
+variable zero equal 0.0
+fix drive piston move variable v_zero v_dy v_zero v_zero v_vy v_zero
 compute bins bed chunk/atom bin/1d y 0.0 {height / n_bins!r} bound y 0.0 {height!r} discard no units box
 compute ke bed ke/atom
 compute rke bed erotate/sphere/atom

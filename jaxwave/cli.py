@@ -47,11 +47,33 @@ def _pulse(args):
               f"fit {summary['wave_speed_fit']} m/s; {res.wall_seconds:.1f} s", file=sys.stderr)
 
 
+def _columns_at(pressures, out: Path) -> list:
+    """Shipped seed columns at these pressures; others are prepared (once,
+    cached in ``out``) by re-compressing the nearest higher seed."""
+    from .io import save_column
+    from .prepare import prepare_column
+    from .seeds import SEED_PRESSURES, load_column, seed_name, shipped_columns
+    columns = []
+    for p in pressures:
+        if seed_name(p) in shipped_columns():
+            columns.append(seed_name(p))
+            continue
+        path = out / f"column-{p:g}Pa.npz"
+        if not path.exists():
+            higher = [q for q in SEED_PRESSURES if q >= p]
+            start = load_column(seed_name(min(higher) if higher else max(SEED_PRESSURES)))
+            save_column(prepare_column(p, start=start, checkpoint=out / f"column-{p:g}Pa.ckpt.npz"), path)
+        columns.append(str(path))
+    return columns
+
+
 def _sweep(args):
     from .sweep import sweep
     args.out.mkdir(parents=True, exist_ok=True)
     table = args.out / "sweep.csv"
-    rows = sweep(args.columns.split(","), [float(a) for a in args.amplitudes.split(",")], args.kinds.split(","),
+    columns = (_columns_at([float(p) for p in args.pressures.split(",")], args.out) if args.pressures
+               else args.columns.split(","))
+    rows = sweep(columns, [float(a) for a in args.amplitudes.split(",")], args.kinds.split(","),
                  table=table, batch_size=args.batch_size, duration=args.duration, dt=args.dt,
                  precision=args.precision)
     print(f"{len(rows)} pulses in {table}")
@@ -108,8 +130,10 @@ def main(argv=None):
     pul.add_argument("--plots", default=None, help="folder for the energy and envelope figures")
 
     swp = sub.add_parser("sweep", help="every (column, amplitude, kind) pulse, batched, into OUT/sweep.csv")
+    swp.add_argument("--pressures", default=None,
+                     help="P_c values, Pa, comma-separated (shipped seeds, or prepared from the next higher one)")
     swp.add_argument("--columns", default="seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
-                     help="comma-separated shipped names or files")
+                     help="comma-separated shipped names or files (when --pressures is not given)")
     swp.add_argument("--amplitudes", default="1e-5,5e-5,1e-4,5e-4,1e-3,2e-3,5e-3,1e-2", help="m, comma-separated")
     swp.add_argument("--kinds", default="P,S")
     swp.add_argument("--duration", type=float, default=8e-3, help="s")

@@ -43,8 +43,8 @@ def collision(v0: float = 1.0, radius: float = 0.01):
                 energy_excursion=float(np.ptp(res.total_energy) / res.total_energy[0])), res
 
 
-DEMO_AMPLITUDES = {"P": (5e-4, 1e-3, 2e-3), "S": (1e-3, 2e-3)}   # m
-DEMO_DURATION = {"P": 4e-3, "S": 3e-3}                           # s
+DEMO_AMPLITUDES = (5e-4, 1e-3, 2e-3)   # m
+DEMO_DURATION = 4e-3                   # s
 
 
 def main(out: Path):
@@ -66,7 +66,7 @@ def main(out: Path):
     names = [seed_name(p) for p in sorted(SEED_PRESSURES)]
     for name in names:
         for kind in ("P", "S"):
-            results = pulses(name, kind, DEMO_AMPLITUDES[kind], duration=DEMO_DURATION[kind], batched=False)
+            results = pulses(name, kind, DEMO_AMPLITUDES, duration=DEMO_DURATION, batched=False)
             for res in results:
                 rows.append(result_row(name, res))
                 print(f"  {name:>13} {kind} A = {res.amplitude * 1e3:4.1f} mm: v = {res.wave_speed_fit():6.1f} m/s, "

@@ -4,10 +4,12 @@
   periods, then holds.
 * ``"S"``: the grains within ``shear_depth`` (default 2 max diameters) under
   the piston follow x(t) = x0 + A sin(2 pi f t) for ``n_periods`` periods (x
-  prescribed; y and z free), then are released with the drive's last
-  velocity (as LAMMPS atoms leaving a ``fix move``). The piston shears with
-  them (same x(t), then holds at x0): a fixed rough piston would have the
-  driven grains plough through its spheres (overlaps of 0.7 R_eff at A = 1 mm).
+  prescribed; y and z free), then are released at rest at x0: like the P
+  piston, the drive stops (for one step) and lets go. Released with the
+  drive's last velocity 2 pi f A instead (150 m/s at 1 mm), the layer kept
+  sliding and blew the column apart (10^2-10^3 J per bin within 3 ms). The
+  piston shears with them (same x(t), then holds at x0): a fixed rough piston
+  had the driven grains plough through its spheres (overlaps of 0.7 R_eff).
 * ``"compression"``: the piston enters at constant speed u (m/s).
 
 ``n_periods`` > 1 gives a continuous sinusoidal input. Amplitude and
@@ -78,9 +80,10 @@ def shear_layer(column: Column, depth: float | None = None) -> np.ndarray:
 
 
 def pulse_scene(column: Column, kind: str, amplitude: float, period: float = PERIOD, n_periods: int = 1,
-                shear_depth: float | None = None) -> Scene:
+                shear_depth: float | None = None, dt: float = 1e-6) -> Scene:
     """The scene of a pulse on ``column``: at rest, wall at y = 0, no gravity;
-    ``amplitude`` is m (or the piston speed, m/s, for ``"compression"``)."""
+    ``amplitude`` is m (or the piston speed, m/s, for ``"compression"``);
+    ``dt`` (s): the S layer is held at rest for one step before its release."""
     params = (float(amplitude), 1.0 / float(period), float(n_periods))
     group = column.group.copy()
     if kind == "P":
@@ -88,7 +91,7 @@ def pulse_scene(column: Column, kind: str, amplitude: float, period: float = PER
     elif kind == "S":
         group[shear_layer(column, shear_depth)] = 2
         groups = (Kinematic(shear_pulse, rigid=True, params=params),
-                  Kinematic(shear_pulse, axes="x", params=params, release=n_periods * float(period)))
+                  Kinematic(shear_pulse, axes="x", params=params, release=n_periods * float(period) + dt))
     else:
         groups = (Kinematic(piston_entry, rigid=True, params=(float(amplitude),)),)
     top = float(column.position[:, 1].max())

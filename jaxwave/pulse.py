@@ -161,7 +161,7 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
         raise ValueError(f"duration must be > 0 s, got {duration}")
     n_steps = int(round(duration / dt / record_every)) * record_every
     material = column.material if material is None else material
-    scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth) for a in amplitudes]
+    scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth, dt) for a in amplitudes]
     fastest = max(amplitudes) if kind == "compression" else 2 * np.pi * max(amplitudes) / period
     bins = BinSpec(n_bins, column.bed_height, column.group == 0)
     options = dict(precision=precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)

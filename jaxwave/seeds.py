@@ -1,6 +1,7 @@
 """Shipped seed columns (package data) and ``load_column``.
 
-``seed-100Pa``, ``seed-1000Pa``, ``seed-10000Pa`` and ``seed-50000Pa``: the
+``seed-100Pa``, ``seed-1000Pa``, ``seed-10000Pa``, ``seed-50000Pa`` (and
+``seed-0.1Pa``, for the constant-velocity compression validation): the
 paper's full-size column (0.15 x 0.15 m, bed about 1.82 m, radii uniform in
 [0.01, 0.015] m, LL chondrite, seed 0), prepared by
 ``examples/prepare_seed_columns.py``; each is compressed from the previous,

@@ -4,10 +4,11 @@ A bin's arrival time is the time of its largest total kinetic energy
 (``method="peak"``, the paper's), or a differentiable soft peak: the mean
 time weighted by exp(s (E / E_max - 1)) with sharpness s (``"soft"``). A bin
 is *not reached* (NaN) when its largest energy is below ``threshold`` times
-the largest of any bin, or falls on the last record (still rising), and
-the incident front stops where the arrivals, walked from the piston down,
-stop increasing steadily (a later peak in a lower bin is a reflection from
-the wall, not the front): a bin whose delay after the bin above is not
+the largest of any bin but the one next to the piston (which holds the
+driven grains), or falls on the last record (still rising); and the
+incident front stops where the arrivals, walked down from the highest
+reached bin, stop increasing steadily (a later peak in a lower bin is a
+reflection from the wall, not the front): a bin whose delay after the bin above is not
 positive or exceeds ``JUMP`` times the mean delay so far ends the front.
 Bins are
 numbered from 1 (at the wall) to n_bins (at the piston) in the arguments, as
@@ -30,7 +31,7 @@ def reached(energy, threshold: float = THRESHOLD):
     energy = jnp.asarray(energy)
     peak = jnp.max(energy, 0)
     last = jnp.argmax(energy, 0) == energy.shape[0] - 1
-    return (peak > threshold * jnp.max(peak)) & ~last
+    return (peak > threshold * jnp.max(peak[:-1])) & ~last
 
 
 def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHOLD, sharpness: float = SHARPNESS):
@@ -52,15 +53,18 @@ def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHO
 
 
 def incident_front(arrivals):
-    """(n_bins,) bool: the bins, contiguous from the piston (the last bin),
-    whose arrivals increase steadily downwards (see module docstring)."""
+    """(n_bins,) bool: the bins, contiguous from the highest reached bin
+    downwards, whose arrivals increase steadily (see module docstring); bins
+    next to the piston may be unreached (an S drive's released layer keeps
+    moving, so its bins have no peak)."""
     def walk(carry, t):
         going, previous, total, count = carry
         delay = t - previous
         steady = (count < 2) | (delay <= JUMP * total / jnp.maximum(count, 1))
         keep = going & ~jnp.isnan(t) & ((count < 0) | ((delay > 0) & steady))
         total = total + jnp.where(keep & (count >= 0), delay, 0.0)
-        return (keep, jnp.where(keep, t, previous), total, count + jnp.where(keep, 1, 0)), keep
+        going = keep | (count < 0)          # bins not reached next to the piston do not end the walk
+        return (going, jnp.where(keep, t, previous), total, count + jnp.where(keep, 1, 0)), keep
 
     arrivals = jax.lax.stop_gradient(jnp.asarray(arrivals))
     start = (jnp.asarray(True), jnp.zeros((), arrivals.dtype), jnp.zeros((), arrivals.dtype), jnp.asarray(-1))

@@ -67,7 +67,7 @@ def test_compression_schedule_and_bad_pressure():
         jw.prepare_column(100.0, radii="gaussian")
 
 
-@pytest.mark.parametrize("name", ["seed-100Pa", "seed-1000Pa", "seed-10000Pa", "seed-50000Pa"])
+@pytest.mark.parametrize("name", ["seed-0.1Pa", "seed-100Pa", "seed-1000Pa", "seed-10000Pa", "seed-50000Pa"])
 def test_shipped_seed_columns(name):
     if name not in jw.shipped_columns():
         pytest.fail(f"{name} is not shipped")

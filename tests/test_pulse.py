@@ -67,8 +67,11 @@ def test_s_pulse_drives_the_top_layers_along_x_then_releases_them(chains):
     during = t <= period
     expected = amplitude * np.sin(2 * np.pi * t[during] / period)
     np.testing.assert_allclose(x[during], expected[:, None] * np.ones(driven.sum()), atol=1e-12)
-    # released with the drive's speed 2 pi A / T (frictionless chains do not hold them)
-    np.testing.assert_allclose(res.velocity[-1, driven, 0], 2 * np.pi * amplitude / period, rtol=1e-5)
+    # held at x0 for one step, then released at rest (nothing in frictionless chains moves them along x)
+    after = t > period + 1e-6
+    assert after.sum() > 20
+    np.testing.assert_allclose(res.velocity[after][:, driven, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(x[after], 0.0, atol=1e-12)
 
 
 @pytest.mark.parametrize("kwargs, message", [
