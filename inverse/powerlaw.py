@@ -222,12 +222,12 @@ def _clean(pressure, speed, weights, name=""):
         raise ValueError(f"weights must have the same length as speed{where}, got {weights.shape} and {speed.shape}")
     if not np.all(np.isfinite(weights) & (weights >= 0)):
         raise ValueError(f"weights must be finite and >= 0{where}")
-    keep = ~np.isnan(speed) & (weights > 0)
+    keep = ~np.isnan(speed) & ~np.isnan(pressure) & (weights > 0)   # a pulse that reached too few bins
     pressure, speed, weights = pressure[keep], speed[keep], weights[keep]
     if not np.all(np.isfinite(speed) & (speed > 0)):
         raise ValueError(f"speed must be positive and finite (m/s, NaN rows are dropped){where}")
     if not np.all(np.isfinite(pressure) & (pressure > 0)):
-        raise ValueError(f"pressure must be positive and finite (Pa){where}")
+        raise ValueError(f"pressure must be positive and finite (Pa, NaN rows are dropped){where}")
     if len(speed) < 3:
         raise ValueError(f"need at least 3 points with finite speed and positive weight{where}, got {len(speed)}")
     if np.ptp(pressure) == 0:

@@ -8,7 +8,9 @@ arrival times and wave speeds (:mod:`jaxwave.wavespeed`) and pressures:
 * induced pressure (the default estimate, from the contacts): in each bin
   of the measurement window (bins 7..16) that the pulse reached, the peak of
   the longitudinal contact stress sigma_yy over the run less its value at
-  t = 0; their mean. Bins the pulse did not reach do not count.
+  t = 0; their mean. Bins the pulse did not reach do not count; a pulse that
+  reached none of the window uses the bins it reached below the top two
+  (which hold the driven grains).
 * induced pressure from the piston: the peak of the grains' force on the
   piston over L^2, less P_c (what a load cell on the piston would show);
 * stable pressure: P_c + induced pressure (paper §4.2).
@@ -79,9 +81,13 @@ class PulseResult:
     def induced_pressure(self) -> float:
         """Pa, from the contact stress in the measurement window (module docstring)."""
         lo, hi = WINDOW
+        reached = ~np.isnan(self.arrival_times())
         window = np.zeros(self.n_bins, bool)
         window[lo - 1:hi] = True
-        window &= ~np.isnan(self.arrival_times())
+        window &= reached
+        if not window.any():                  # a weak pulse: the reached bins below the driven two
+            window = reached.copy()
+            window[-2:] = False
         if not window.any():
             return float("nan")
         stress = self.bins.stress[:, window]
