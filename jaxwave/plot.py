@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -93,6 +94,8 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
             p = np.geomspace(pts[:, 0].min(), pts[:, 0].max(), 50)
             ax.loglog(p, f.predict(p), "-", color=colour,
                       label=f"{kind}: v = {f.a:.3g} P$^{{{f.b:.3f} \\pm {f.b_err:.3f}}}$")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("stable pressure $P_c + P_{induced}$ (Pa)")
     ax.set_ylabel("wave speed (m/s)")
     ax.set_title("Wave speed vs stable pressure")
