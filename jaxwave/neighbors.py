@@ -71,11 +71,24 @@ def _compact(neighbors, position, radius, skin, displacement, width: int):
     return idx.astype(jnp.int32), jnp.any(jnp.sum(near, 1) > width)
 
 
+_CELL_LIST_FNS: dict = {}
+
+
+def _canonical(fns, neighbors):
+    """``neighbors`` with the cell-list functions of the first allocation from
+    ``fns``: jax-md makes an equivalent but new object at every allocation,
+    and as a static pytree field it would force a recompile each time."""
+    if neighbors.cell_list_fn is None:
+        return neighbors
+    first = _CELL_LIST_FNS.setdefault(id(fns), (fns, neighbors.cell_list_fn))[1]
+    return dataclasses.replace(neighbors, cell_list_fn=first)
+
+
 def allocate_grain_rows(fns, position, radius, skin: float, displacement, width: int | None = None,
                         extra: int = 0, multiplier: float = 1.25) -> GrainRows:
     """Allocate on the host; ``width`` forces the row width (else sized from
     the current rows with ``multiplier``)."""
-    neighbors = fns.allocate(position, extra_capacity=extra)
+    neighbors = _canonical(fns, fns.allocate(position, extra_capacity=extra))
     if width is None:
         probe, _ = _compact(neighbors, position, radius, skin, displacement, neighbors.idx.shape[1])
         width = int(np.ceil(max(int(jnp.max(jnp.sum(probe < position.shape[0], 1))), 1) * multiplier)) + extra

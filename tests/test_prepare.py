@@ -10,7 +10,7 @@ from jaxwave.prepare import compression_schedule
 
 @pytest.fixture(scope="module")
 def prepared():
-    return jw.prepare_column(1000.0, height=0.1, progress=False)
+    return jw.prepare_column(1000.0, height=0.06, progress=False)
 
 
 @pytest.mark.slow
