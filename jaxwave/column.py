@@ -10,13 +10,15 @@ resumes and reaches the same column, bit for bit):
    velocities up to 1 m/s. N is chosen so the packed bed is about ``height``
    at packing fraction 0.64.
 2. **Settling** under gravity with viscous background damping and a normal
-   dashpot, until at rest: every grain slower than ``SETTLE_SPEED`` (m/s).
-3. **Compression**: gravity off; a rough piston, one dense square layer of
-   spheres of radius r_min/4, is put just above the bed and pushed along y as
-   one rigid slab with force P_c L^2 (damping still on, which changes the
-   path, not the static end state) until at rest: kinetic energy below
-   ``REST_ENERGY`` of the stored elastic energy and wall and piston pressures
-   within ``REST_PRESSURE`` of P_c.
+   dashpot, until every grain is slower than ``SETTLE_SPEED`` (m/s).
+3. **Compression**: gravity and damping off; a rough piston, one dense
+   square layer of spheres of radius r_min/4, is put just above the bed and
+   pushed along y as one rigid slab with force P_c L^2. The grains and the
+   slab are relaxed by FIRE (``Scene(minimize=True)``) at ``PRECOMPRESSION``
+   first (it compacts the bed; at low P_c dynamics alone keeps creeping),
+   then at pressures down by decades to P_c, until at rest: wall and piston
+   pressures within ``REST_PRESSURE`` of P_c and no grain with a net force
+   above ``REST_FORCE`` P_c d_mean^2.
 4. **Quench**: velocities set to zero; the residual force on the grains and
    the pressures are measured on the final positions.
 """
