@@ -111,9 +111,15 @@ def _chunk_plan(n_records: int, records_per_chunk: int):
 
 
 def _overflowed(state: State) -> tuple[bool, bool]:
-    grains = bool(state.neighbors.did_overflow)
-    bodies = bool(state.body_pairs.overflow) if state.body_pairs is not None else False
+    """Did the grain rows / body rows overflow (in any member of a batch)?"""
+    grains = bool(np.any(np.asarray(state.neighbors.did_overflow)))
+    bodies = bool(np.any(np.asarray(state.body_pairs.overflow))) if state.body_pairs is not None else False
     return grains, bodies
+
+
+def _particles(engine: Engine, scene: Scene, bins: BinSpec | None):
+    return engine.particles(scene) if bins is None else engine.particles(scene, bins.members,
+                                                                          bins.height / bins.n_bins)
 
 
 def _grow(engine: Engine, state: State, overflowed: State, radius, grains: bool, bodies: bool) -> State:
@@ -183,8 +189,7 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
                          n_bins=0 if bins is None else bins.n_bins, precision=precision, skin=skin)
     material = material.astype(engine.dtype)
-    particles = (engine.particles(scene) if bins is None
-                 else engine.particles(scene, bins.members, bins.height / bins.n_bins))
+    particles = _particles(engine, scene, bins)
     start = _time.perf_counter()
     nbrs = allocate_neighbors(engine, particles.reference, particles.radius, capacity=neighbor_capacity,
                               fresh=not reuse_rows)
@@ -288,8 +293,7 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     devices = jax.local_devices()
     size = -(-len(scenes) // len(devices)) * len(devices)      # pad to a multiple of the devices
     padded = scenes + [scenes[-1]] * (size - len(scenes))
-    members = [engine.particles(s) if bins is None else engine.particles(s, bins.members, bins.height / bins.n_bins)
-               for s in padded]
+    members = [_particles(engine, s, bins) for s in padded]
     mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
     sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH))
     particles = jax.device_put(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members), sharded)
@@ -303,7 +307,7 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     init = compiled["init"]
     while True:
         state, first = init(material, particles, nbrs, pairs)
-        grains, bodies = _overflowed_any(state)
+        grains, bodies = _overflowed(state)
         if not (grains or bodies):
             break
         reallocations += 1
@@ -321,7 +325,7 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
                 in_axes=(0, None, 0), axis_name=BATCH))
         while True:
             new_state, rec = compiled[n_records](state, material, particles)
-            grains, bodies = _overflowed_any(new_state)
+            grains, bodies = _overflowed(new_state)
             if not (grains or bodies):
                 break
             reallocations += 1
@@ -340,12 +344,6 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
         mine = [jax.tree_util.tree_map(lambda x, k=k: x[k], r) for r in records]
         out.append(_result(engine, scene, member, mine, n_steps, wall / len(scenes), reallocations))
     return out
-
-
-def _overflowed_any(state: State) -> tuple[bool, bool]:
-    grains = bool(np.any(np.asarray(state.neighbors.did_overflow)))
-    bodies = bool(np.any(np.asarray(state.body_pairs.overflow))) if state.body_pairs is not None else False
-    return grains, bodies
 
 
 def _batch_rows(engine: Engine, particles, at: State | None, overflowed: State | None, grains: bool,
