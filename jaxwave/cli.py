@@ -1,4 +1,4 @@
-"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, fit."""
+"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, compression, fit."""
 
 from __future__ import annotations
 
@@ -79,6 +79,16 @@ def _sweep(args):
     print(f"{len(rows)} pulses in {table}")
 
 
+def _compression(args):
+    from .compression import compression_study, report
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = compression_study(args.columns.split(","), [float(u) for u in args.speeds.split(",")],
+                             table=args.out / "compression.csv", dt=args.dt, precision=args.precision)
+    summary = report(rows, args.out)
+    (args.out / "compression.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"wrote {args.out / 'compression.csv'}, compression.json and fig2-compression.png")
+
+
 def _fit(args):
     from inverse.powerlaw import fit_table
     result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
@@ -99,7 +109,7 @@ def _fit(args):
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="jaxwave", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="engine demo: Hertz collisions and a settling column")
+    demo = sub.add_parser("demo", help="the paper in miniature on the shipped columns (Figs. 2-7, table, fits)")
     demo.add_argument("--out", type=Path, default=Path("jaxwave-demo"), help="output folder")
 
     prep = sub.add_parser("prepare", help="prepare a column at a confining pressure (paper §2.1)")
@@ -142,6 +152,14 @@ def main(argv=None):
     swp.add_argument("--batch-size", type=int, default=8)
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
 
+    com = sub.add_parser("compression", help="constant-velocity compression fronts vs P_c (paper Fig. 2)")
+    com.add_argument("--columns", default="seed-0.1Pa,seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
+                     help="comma-separated shipped names or files")
+    com.add_argument("--speeds", default="0.1,1,10", help="piston speeds u, m/s, comma-separated")
+    com.add_argument("--dt", type=float, default=1e-6, help="s")
+    com.add_argument("--precision", choices=("f64", "f32"), default="f64")
+    com.add_argument("--out", type=Path, default=Path("jaxwave-compression"))
+
     fit = sub.add_parser("fit", help="fit v = a P^b to a sweep table")
     fit.add_argument("table", help="CSV with kind, stable_pressure, wave_speed columns")
     fit.add_argument("--by", default=None, help="fit each value of this column separately (e.g. kind)")
@@ -155,7 +173,8 @@ def main(argv=None):
         from .demo import main as demo_main
         demo_main(args.out)
     else:
-        {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "fit": _fit}[args.command](args)
+        {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "compression": _compression,
+         "fit": _fit}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """``jaxwave demo``: a Hertz-collision check, then the paper in miniature on
-the shipped seed columns (P and S pulses at 100 Pa - 50 kPa, the results
-table, Figs. 3-7 and the fitted power laws)."""
+the shipped seed columns: the constant-velocity compression validation
+(Fig. 2, at 0.1 Pa, 1 kPa and 50 kPa), P and S pulses at 100 Pa - 50 kPa,
+the results table, Figs. 3-7 and the fitted power laws."""
 
 from __future__ import annotations
 
@@ -45,12 +46,15 @@ def collision(v0: float = 1.0, radius: float = 0.01):
 
 DEMO_AMPLITUDES = (5e-4, 1e-3, 2e-3)   # m
 DEMO_DURATION = 4e-3                   # s
+DEMO_COMPRESSIONS = ("seed-0.1Pa", "seed-1000Pa", "seed-50000Pa")
 
 
 def main(out: Path):
-    """The paper in miniature on the shipped seed columns: P and S pulses at
-    4 confining pressures, the table, Figs. 3-7 and the fitted laws."""
+    """The paper in miniature on the shipped seed columns: Fig. 2, P and S
+    pulses at 4 confining pressures, the table, Figs. 3-7 and the fitted laws."""
     from inverse.powerlaw import fit_power_law_by_kind
+
+    from .compression import SPEEDS, compression_study, report
 
     from .plot import plot_energies, plot_envelopes, plot_speed_vs_confining, plot_speed_vs_stable
     from .pulse import pulses
@@ -62,6 +66,9 @@ def main(out: Path):
     checks = [collision(v0)[0] for v0 in (0.1, 1.0, 10.0)]
     print("Hertz collision (d = 0.02 m, LL chondrite): duration / eq. (1) - 1 = "
           + ", ".join(f"{r['relative_error']:.1e} at {r['v0']:g} m/s" for r in checks))
+    print("\nConstant-velocity compression (Fig. 2):")
+    compression = report(compression_study(DEMO_COMPRESSIONS, SPEEDS, progress=False), out)
+    print("\nP and S pulses:")
     rows, keep = [], {}
     names = [seed_name(p) for p in sorted(SEED_PRESSURES)]
     for name in names:
@@ -76,7 +83,7 @@ def main(out: Path):
     write_table(out / "sweep.csv", rows)
     joint = fit_power_law_by_kind(rows, pressure_key="stable_pressure", speed_key="wave_speed_fit")
     (out / "fits.json").write_text(json.dumps(joint.to_dict(), indent=2))
-    figures = [plot_energies(keep["P"], out / "fig3-energies.png"),
+    figures = [out / "fig2-compression.png", plot_energies(keep["P"], out / "fig3-energies.png"),
                plot_speed_vs_confining(rows, "P", out / "fig4-p-speed.png"),
                plot_speed_vs_confining(rows, "S", out / "fig5-s-speed.png"),
                plot_envelopes([keep["P"], keep["S"]], out / "fig6-envelopes.png"),
@@ -88,7 +95,8 @@ def main(out: Path):
         print(f"  b_P - b_S = {joint.exponent_difference:.4f} +- {joint.exponent_difference_err:.4f} "
               f"(p = {joint.p_value:.3g})")
     seconds = time.perf_counter() - start
-    summary = {"collisions": checks, "pulses": len(rows), "fits": joint.to_dict(), "seconds": seconds}
+    summary = {"collisions": checks, "compression": compression, "pulses": len(rows), "fits": joint.to_dict(),
+               "seconds": seconds}
     (out / "demo.json").write_text(json.dumps(summary, indent=2, default=float))
     print(f"\nWrote {out / 'sweep.csv'}, {out / 'fits.json'} and {len(figures)} figures to {out} "
           f"in {seconds:.0f} s")

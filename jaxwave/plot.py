@@ -104,3 +104,39 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return path
+
+
+def plot_compression(rows, prefactor: float, path: Path, free_fit=None, key: str = "wave_speed_fit") -> Path:
+    """Paper Fig. 2: the compaction front's speed against confining pressure,
+    one colour per piston speed u (circles: the runs ``rows`` of
+    :func:`jaxwave.compression.compression_study`), with the Sánchez et al.
+    (2022) trend v = C (P_c + rho_bulk v u)^(1/6) for each u (dashed; C =
+    ``prefactor`` m/s Pa^(-1/6), fitted). ``free_fit``: a PowerLawFit of
+    v against P_c + P_ind, quoted in the legend."""
+    from .compression import sanchez_speed
+
+    fig, ax = plt.subplots(figsize=(9.0, 4.4))
+    density = float(np.mean([r["bulk_density"] for r in rows]))
+    p_all = np.array([r["confining_pressure"] for r in rows])
+    curve = np.geomspace(p_all.min() / 3, p_all.max() * 3, 100)
+    for i, u in enumerate(sorted({r["amplitude"] for r in rows})):
+        pts = np.array(sorted((r["confining_pressure"], r[key]) for r in rows if r["amplitude"] == u), float)
+        ax.plot(pts[:, 0], pts[:, 1], "o", color=f"C{i}", mfc="none", mew=1.5, label=f"u = {u:g} m/s (jaxwave)")
+        ax.plot(curve, sanchez_speed(curve, u, density, prefactor), "--", color=f"C{i}", lw=1)
+    ax.plot([], [], "k--", lw=1, label=f"Sánchez trend $v = C\\,(P_c + \\rho_b v u)^{{1/6}}$, C = {prefactor:.3g}")
+    if free_fit is not None:
+        ax.plot([], [], " ", label=f"free fit: $v \\propto (P_c + P_{{ind}})^{{{free_fit.b:.3f} \\pm {free_fit.b_err:.3f}}}$")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.yaxis.set_major_locator(matplotlib.ticker.FixedLocator([100, 150, 200, 300, 400, 600]))
+    ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlabel("confining pressure $P_c$ (Pa)")
+    ax.set_ylabel("front speed $v_w$ (m/s)")
+    ax.set_title("Constant-velocity compression (cf. Sánchez et al. 2022)")
+    ax.set_ylim(100, 600)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

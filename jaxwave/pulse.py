@@ -14,6 +14,10 @@ arrival times and wave speeds (:mod:`jaxwave.wavespeed`) and pressures:
 * induced pressure from the piston: the peak of the grains' force on the
   piston over L^2, less P_c (what a load cell on the piston would show);
 * stable pressure: P_c + induced pressure (paper §4.2).
+
+A constant-velocity compression's arrivals are where each bin's energy
+crosses half its plateau (1/2) M_bin u^2 (M_bin: the bin's grain mass at
+t = 0); see :mod:`jaxwave.wavespeed`.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from .drive import PERIOD, pulse_scene, validate_drive
 from .material import Material
 from .observe import Bins, BinSpec
 from .simulate import RunResult, run, run_batch
-from .wavespeed import THRESHOLD, arrival_times, speed_between, speed_fit
+from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
@@ -38,7 +42,9 @@ class PulseResult:
     """Records of one pulse (SI units). ``time`` (T,) s; ``bins``: per-bin
     (T, n_bins) ``tke``, ``rke``, ``ippe``, ``wppe``, ``stress`` and
     ``vmax`` (T, n_bins, 3); ``piston_force`` and ``wall_force`` (T,) N;
-    ``bed_height`` m (the binned height); ``run``: the engine's RunResult."""
+    ``bed_height`` m (the binned height); ``material``: the grains';
+    ``run``: the engine's RunResult. Methods taking ``method`` default to
+    "front" for a compression and "peak" for a pulse."""
 
     kind: str
     amplitude: float
@@ -50,6 +56,7 @@ class PulseResult:
     piston_force: np.ndarray
     wall_force: np.ndarray
     bed_height: float
+    material: Material
     run: RunResult
 
     @property
@@ -61,15 +68,26 @@ class PulseResult:
         """(T, n_bins) translational + rotational KE per bin, J."""
         return self.bins.tke + self.bins.rke
 
-    def arrival_times(self, method: str = "peak", threshold: float = THRESHOLD) -> np.ndarray:
-        """(n_bins,) s, bin 1 first; NaN where not reached."""
-        return np.asarray(arrival_times(self.time, self.bin_kinetic_energy, method, threshold))
+    @property
+    def bin_mass(self) -> np.ndarray:
+        """(n_bins,) kg of bed grains in each bin at t = 0."""
+        grains = self.column.group == 0
+        mass = self.material.density * 4.0 / 3.0 * np.pi * self.column.radius[grains] ** 3
+        width = self.bed_height / self.n_bins
+        index = np.clip(np.floor(self.column.position[grains, 1] / width), 0, self.n_bins - 1).astype(int)
+        return np.bincount(index, mass, self.n_bins)
 
-    def wave_speed(self, bins=(16, 7), method: str = "peak") -> float:
+    def arrival_times(self, method: str | None = None, threshold: float = THRESHOLD) -> np.ndarray:
+        """(n_bins,) s, bin 1 first; NaN where not reached."""
+        method = method or ("front" if self.kind == "compression" else "peak")
+        level = FRONT_LEVEL * 0.5 * self.bin_mass * self.amplitude**2 if method == "front" else None
+        return np.asarray(arrival_times(self.time, self.bin_kinetic_energy, method, threshold, level=level))
+
+    def wave_speed(self, bins=(16, 7), method: str | None = None) -> float:
         """m/s between two bins (numbered from 1); NaN if either was not reached."""
         return float(speed_between(self.arrival_times(method), self.bed_height, bins))
 
-    def wave_speed_fit(self, method: str = "peak") -> float:
+    def wave_speed_fit(self, method: str | None = None) -> float:
         """m/s from a least-squares fit over every reached bin."""
         return float(speed_fit(self.arrival_times(method), self.bed_height))
 
@@ -176,4 +194,4 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
     else:
         runs = [run(scene, material, dt, n_steps, record_every, **options) for scene in scenes]
     return [PulseResult(kind, a, float(period), int(n_periods), column, res.time, res.bins, res.body_force[:, 0],
-                        res.wall_force, column.bed_height, res) for a, res in zip(amplitudes, runs)]
+                        res.wall_force, column.bed_height, material, res) for a, res in zip(amplitudes, runs)]

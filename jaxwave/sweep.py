@@ -55,6 +55,13 @@ def as_structured(rows: list[dict]) -> np.ndarray:
     return np.array([tuple(r[k] if r[k] is not None else np.nan for k, _ in fields) for r in rows], dtype=fields)
 
 
+def named_columns(columns) -> list[tuple[str, Column]]:
+    """(table name, Column) of each shipped name, file path or Column."""
+    from .seeds import load_column
+    return [(f"P_c={c.confining_pressure:g}", c) if isinstance(c, Column) else (str(c), load_column(c))
+            for c in columns]
+
+
 def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int = 16, progress: bool = True,
           **pulse_options) -> list[dict]:
     """Run every (column, amplitude, kind) pulse; returns the table rows.
@@ -68,13 +75,7 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
       batch_size: pulses per batched program (memory grows with it).
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
     """
-    from .seeds import load_column
-    named = []
-    for c in columns:
-        if isinstance(c, Column):
-            named.append((f"P_c={c.confining_pressure:g}", c))
-        else:
-            named.append((str(c), load_column(c)))
+    named = named_columns(columns)
     amplitudes = [float(a) for a in amplitudes]
     done = {}
     if table is not None and Path(table).exists():

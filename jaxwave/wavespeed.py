@@ -13,6 +13,13 @@ positive or exceeds ``JUMP`` times the mean delay so far ends the front.
 Bins are
 numbered from 1 (at the wall) to n_bins (at the piston) in the arguments, as
 in the paper. All functions take numpy or jax arrays.
+
+A constant-velocity compression is a step, not a pulse: the grains behind
+its front keep moving with the piston, so a bin's energy rises to a plateau
+and never peaks. Its arrival (``method="front"``) is the first time the
+bin's energy crosses ``level`` (J, per bin; :class:`jaxwave.pulse.PulseResult`
+uses half the plateau, FRONT_LEVEL x (1/2) M_bin u^2), interpolated linearly
+between records; a bin that never crosses it is not reached.
 """
 
 from __future__ import annotations
@@ -20,10 +27,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-METHODS = ("peak", "soft")
+METHODS = ("peak", "soft", "front")
 THRESHOLD = 1e-3        # a bin whose peak energy is below this x the largest bin's is not reached
 SHARPNESS = 200.0       # of the soft peak
 JUMP = 3.0              # a delay this many times the mean delay above it ends the incident front
+FRONT_LEVEL = 0.5       # of a step front's kinetic-energy plateau
 
 
 def reached(energy, threshold: float = THRESHOLD):
@@ -34,14 +42,21 @@ def reached(energy, threshold: float = THRESHOLD):
     return (peak > threshold * jnp.max(peak[:-1])) & ~last
 
 
-def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHOLD, sharpness: float = SHARPNESS):
+def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHOLD, sharpness: float = SHARPNESS,
+                  level=None):
     """(n_bins,) arrival time of each bin, s (NaN where not reached).
 
-    ``time`` (T,) s; ``energy`` (T, n_bins) total kinetic energy per bin, J.
+    ``time`` (T,) s; ``energy`` (T, n_bins) total kinetic energy per bin, J;
+    ``level`` (n_bins,) J: the crossing level of ``method="front"``.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     time, energy = jnp.asarray(time), jnp.asarray(energy)
+    if method == "front":
+        if level is None:
+            raise ValueError('method="front" needs the crossing level (J per bin)')
+        t = front_crossing(time, energy, level)
+        return jnp.where(incident_front(t), t, jnp.nan)
     ok = reached(energy, threshold)
     if method == "peak":
         t = time[jnp.argmax(energy, 0)]
@@ -50,6 +65,21 @@ def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHO
         weight = jnp.exp(sharpness * (energy / jnp.max(energy, 0) - 1.0))
         t = jnp.sum(time[:, None] * weight, 0) / jnp.sum(weight, 0)
     return jnp.where(ok & incident_front(jnp.where(ok, t, jnp.nan)), t, jnp.nan)
+
+
+def front_crossing(time, energy, level):
+    """(n_bins,) first time (s) each bin's ``energy`` (T, n_bins) J reaches
+    ``level`` (n_bins,) J, interpolated between records; NaN if it never
+    does or already had at the first record."""
+    level = jnp.broadcast_to(jnp.asarray(level, energy.dtype), energy.shape[1:])
+    above = energy >= level
+    i = jnp.argmax(above, 0)                      # first record at or above the level
+    ok = jnp.any(above, 0) & (i > 0)
+    i = jnp.maximum(i, 1)
+    columns = jnp.arange(energy.shape[1])
+    e0, e1 = energy[i - 1, columns], energy[i, columns]
+    fraction = (level - e0) / jnp.where(e1 > e0, e1 - e0, 1.0)
+    return jnp.where(ok, time[i - 1] + fraction * (time[i] - time[i - 1]), jnp.nan)
 
 
 def incident_front(arrivals):
