@@ -59,17 +59,18 @@ def normal_damping_coefficient(material: Material, overlap, r_eff, m_eff):
                           and then a requested e = 0.8 rebounds at 0.85)
       coeff_restitution:  eta_n = -2 sqrt(5/6) ln(e) / sqrt(pi^2 + ln^2 e) sqrt(3/2 k_n m_eff)
     """
+    touching = overlap > 0
     a = contact_radius(overlap, r_eff)
     k_n = (4.0 / 3.0) * effective_modulus(material) * a   # LAMMPS k_n: F_ne = k_n delta
     c = material.damping_coefficient
     if material.damping == "viscoelastic":
         return c * a * m_eff
     if material.damping == "tsuji":
-        return jnp.sqrt(2.0) * _tsuji_alpha(c) * jnp.sqrt(m_eff * k_n)
+        return jnp.sqrt(2.0) * _tsuji_alpha(c) * _safe_sqrt(m_eff * k_n, touching)
     if material.damping == "coeff_restitution":
         log_e = jnp.log(c)
         return (-2.0 * jnp.sqrt(5.0 / 6.0) * log_e / jnp.sqrt(jnp.pi**2 + log_e**2)
-                * jnp.sqrt(1.5 * k_n * m_eff))
+                * _safe_sqrt(1.5 * k_n * m_eff, touching))
     raise ValueError(f"no damping model {material.damping!r}")
 
 

@@ -394,7 +394,10 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
                       body_contact, **extra)
 
-    def chunk(state: State, material: Material, p: Particles, n_records: int, axis_name: str | None = None):
+    def chunk(state: State, material: Material, p: Particles, n_records: int, axis_name: str | None = None,
+              remat: bool = False):
+        """``n_records`` records; ``remat``: reverse mode keeps one state per
+        record and recomputes the record's steps (``jax.checkpoint``)."""
         m = masses(material, p)
 
         def one_record(s, _):
@@ -404,7 +407,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
             s, c = step(s, material, p, m, True, axis_name)
             return s, record(s, c, p, m)
 
-        return jax.lax.scan(one_record, state, None, length=n_records)
+        return jax.lax.scan(jax.checkpoint(one_record) if remat else one_record, state, None, length=n_records)
 
     def init(material: Material, p: Particles, neighbors, body_pairs: BodyPairs | None) -> tuple[State, Record]:
         """State at t = 0 (forces evaluated) and its record."""
@@ -441,7 +444,8 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         return state, record(state, c, p, m)
 
     return Engine(terms, float(dt), dtype, record_every, trajectory, n_bins, order, cutoff, skin, body_reach,
-                  neighbor_fns, displacement, jax.jit(init), jax.jit(chunk, static_argnames=("n_records", "axis_name")), forces)
+                  neighbor_fns, displacement, jax.jit(init),
+                  jax.jit(chunk, static_argnames=("n_records", "axis_name", "remat")), forces)
 
 
 def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None,

@@ -1,0 +1,176 @@
+"""Pulse runs as pure functions of the material and the drive, for ``jax.grad``.
+
+:func:`wave_speed_fn` and :func:`arrival_times_fn` return ``f(material,
+amplitude=None, frequency=None)``: the whole run (``lax.scan`` over chunks of
+records) from the column at rest to the wave speed (m/s) or the per-bin
+arrival times (s), traceable, so ``jax.grad(f)(material)`` is a
+``Material`` of derivatives and ``jax.jvp`` works too. Arrivals are the soft
+peaks of :mod:`jaxwave.wavespeed` (a compression's: its front crossings,
+interpolated between records); which bins count is decided without
+gradient, as in the forward measurement.
+
+Memory stays bounded in reverse mode: each chunk is a ``jax.checkpoint`` and
+each record inside it another, so the backward pass keeps one state per
+chunk, one per record of the chunk being replayed, and the residuals of one
+record's steps (``record_every``).
+
+The neighbour rows are sized by one forward run at the construction
+material, and are fixed inside the traced program. If a run at another
+material or drive overflows them, or loses a grain, ``f`` returns NaN
+(never a number computed on a truncated list); build a new function there.
+The model terms (friction and rotation, damping) are those of the
+construction material: derivatives with respect to friction need a
+frictional material, with respect to the damping coefficient a damped one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .drive import PERIOD, pulse_scene
+from .integrate import Engine, Particles, allocate_body_rows, allocate_neighbors, make_engine
+from .material import Material
+from .observe import BinSpec
+from .pulse import DT, DURATION, N_BINS, RECORD_EVERY, PulseResult, pulse
+from .simulate import _particles
+from .wavespeed import FRONT_LEVEL, arrival_times, speed_between, speed_fit
+
+
+def _records_per_chunk(n_records: int) -> int:
+    """The divisor of ``n_records`` nearest its square root (the fewest stored states)."""
+    divisors = [d for d in range(1, n_records + 1) if n_records % d == 0]
+    return min(divisors, key=lambda d: abs(d - np.sqrt(n_records)))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class DifferentiablePulse:
+    """One pulse as a traced program; build it with :func:`differentiable_pulse`.
+
+    ``reference`` is the forward :class:`PulseResult` at the construction
+    material (it sized the neighbour rows)."""
+
+    kind: str
+    reference: PulseResult
+    engine: Engine
+    particles: Particles
+    rows: object
+    body_rows: object
+    n_chunks: int
+    records_per_chunk: int
+
+    @property
+    def time(self) -> np.ndarray:
+        """(T,) s of the records."""
+        n = 1 + self.n_chunks * self.records_per_chunk
+        return np.arange(n) * self.engine.record_every * self.engine.dt
+
+    def _drives(self, amplitude, frequency):
+        drives = []
+        for params, release in self.particles.drives:
+            if amplitude is not None:
+                params = params.at[0].set(amplitude)
+            if frequency is not None and params.shape[0] == 3:       # (A, f, n_periods) sine drives
+                params = params.at[1].set(frequency)
+                if np.isfinite(np.asarray(release)):              # the S layer: released after n periods
+                    release = params[2] / frequency + self.engine.dt
+            drives.append((params, release))
+        return tuple(drives)
+
+    def energies(self, material: Material, amplitude=None, frequency=None):
+        """(T, n_bins) kinetic energy per bin (J) and a () bool: the run
+        overflowed its rows or lost a grain (its numbers are not to be used)."""
+        dtype = self.engine.dtype
+        material = material.astype(dtype)
+        cast = (lambda x: None if x is None else jnp.asarray(x, dtype))
+        p = dataclasses.replace(self.particles, drives=self._drives(cast(amplitude), cast(frequency)))
+        state, first = self.engine.init(material, p, self.rows, self.body_rows)
+        n = self.records_per_chunk
+
+        @jax.checkpoint
+        def one_chunk(s, mat, p):
+            return self.engine.chunk(s, mat, p, n_records=n, remat=True)
+
+        state, recs = jax.lax.scan(lambda s, _: one_chunk(s, material, p), state, None, length=self.n_chunks)
+        ke = (recs.bins.tke + recs.bins.rke).reshape(-1, recs.bins.tke.shape[-1])
+        ke = jnp.concatenate([(first.bins.tke + first.bins.rke)[None], ke])
+        failed = jnp.any(state.neighbors.did_overflow) | (state.error[0] >= 0)
+        if state.body_pairs is not None:
+            failed = failed | jnp.any(state.body_pairs.overflow)
+        return ke, failed
+
+    def arrival_times(self, material: Material, amplitude=None, frequency=None):
+        """(n_bins,) s, bin 1 first; NaN where not reached or the run failed."""
+        ke, failed = self.energies(material, amplitude, frequency)
+        time = jnp.asarray(self.time, ke.dtype)
+        if self.kind == "compression":
+            u = self.reference.amplitude if amplitude is None else amplitude
+            level = FRONT_LEVEL * 0.5 * jnp.asarray(self.reference.bin_mass, ke.dtype) * material.density \
+                / self.reference.material.density * u**2
+            t = arrival_times(time, ke, "front", level=level)
+        else:
+            t = arrival_times(time, ke, "soft")
+        return jnp.where(failed, jnp.nan, t)
+
+    def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7)):
+        """m/s between ``bins`` (numbered from 1), or over all reached bins
+        with ``bins="fit"``."""
+        t = self.arrival_times(material, amplitude, frequency)
+        height = self.reference.bed_height
+        return speed_fit(t, height) if isinstance(bins, str) and bins == "fit" else speed_between(t, height, bins)
+
+
+def differentiable_pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD,
+                         duration: float = DURATION, dt: float = DT, record_every: int = RECORD_EVERY,
+                         n_bins: int = N_BINS, precision: str = "f64", material: Material | None = None,
+                         n_periods: int = 1, shear_depth: float | None = None) -> DifferentiablePulse:
+    """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
+    program; runs it forward once (validating the arguments) to size the rows."""
+    from .seeds import load_column
+    from .column import Column
+    if not isinstance(column, Column):
+        column = load_column(column)
+    reference = pulse(column, kind, amplitude, period, duration, dt, record_every, n_bins, precision, material,
+                      n_periods, shear_depth, progress=False)
+    material = reference.material
+    scene = pulse_scene(column, kind, amplitude, period, n_periods, shear_depth, dt)
+    bins = BinSpec(n_bins, column.bed_height, column.group == 0)
+    engine = make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
+    particles = _particles(engine, scene, bins)
+    rows = allocate_neighbors(engine, particles.reference, particles.radius)
+    body_rows = allocate_body_rows(engine, particles.reference)
+    n_records = reference.n_steps // record_every
+    per_chunk = _records_per_chunk(n_records)
+    return DifferentiablePulse(kind, reference, engine, particles, rows, body_rows, n_records // per_chunk,
+                               per_chunk)
+
+
+def wave_speed_fn(column, kind: str = "P", amplitude: float = 1e-3, *, bins=(16, 7), **pulse_options):
+    """``f(material, amplitude=None, frequency=None) -> wave speed`` (m/s) of
+    the pulse ``jaxwave.pulse(column, kind, amplitude, **pulse_options)``,
+    pure and traceable (see the module docstring); ``bins``: two bins
+    (numbered from 1) or "fit". ``amplitude`` m (m/s for a compression) and
+    ``frequency`` Hz override the drive's. ``f.program`` is the
+    :class:`DifferentiablePulse`."""
+    program = differentiable_pulse(column, kind, amplitude, **pulse_options)
+
+    def f(material, amplitude=None, frequency=None):
+        return program.wave_speed(material, amplitude, frequency, bins)
+
+    f.program = program
+    return f
+
+
+def arrival_times_fn(column, kind: str = "P", amplitude: float = 1e-3, **pulse_options):
+    """``f(material, amplitude=None, frequency=None) -> (n_bins,)`` arrival
+    times (s), as :func:`wave_speed_fn`."""
+    program = differentiable_pulse(column, kind, amplitude, **pulse_options)
+
+    def f(material, amplitude=None, frequency=None):
+        return program.arrival_times(material, amplitude, frequency)
+
+    f.program = program
+    return f

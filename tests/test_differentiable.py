@@ -1,0 +1,120 @@
+"""Derivatives of the wave speed through whole pulse runs, against central
+finite differences of the same simulator and the E/rho scaling law."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxwave as jw
+from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
+from jaxwave.integrate import allocate_neighbors
+
+FIELDS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient")
+
+
+def top_of_seed(depth=0.25):
+    """The top ``depth`` m of seed-1000Pa (grains and piston), lowered onto
+    the wall: about 420 grains, not at rest at its bottom (which does not
+    matter for derivatives of the simulator)."""
+    c = jw.load_column("seed-1000Pa")
+    keep = (c.group == 1) | (c.position[:, 1] > c.bed_height - depth)
+    grains = keep & (c.group == 0)
+    shift = (c.position[grains, 1] - c.radius[grains]).min()
+    return dataclasses.replace(c, position=c.position[keep] - np.array([0.0, shift, 0.0]),
+                               radius=c.radius[keep], group=c.group[keep], bed_height=float(c.bed_height - shift))
+
+
+OPTIONS = dict(duration=6e-4, n_bins=10, bins=(9, 6))
+
+
+@pytest.fixture(scope="module")
+def column():
+    return top_of_seed()
+
+
+def central_difference(f, material, name, h):
+    value = getattr(material, name)
+    up = f(dataclasses.replace(material, **{name: value * (1 + h)}))
+    down = f(dataclasses.replace(material, **{name: value * (1 - h)}))
+    return float((up - down) / (2 * h * value))
+
+
+@pytest.fixture(scope="module")
+def frictionless(column):
+    f = wave_speed_fn(column, "P", 1e-4, **OPTIONS)
+    return f, jax.jit(f), jax.jit(jax.grad(f))(column.material)
+
+
+def test_gradient_matches_finite_differences_frictionless(column, frictionless):
+    f, forward, grad = frictionless
+    material = column.material
+    # in the pulse's second half the piston retreats 1e-4 m, far beyond the
+    # 1e-6 m overlaps: its contacts open, and close again when it returns
+    force = f.program.reference.piston_force
+    assert force[0] > 0 and force.min() == 0.0 and force[-1] > 0
+    for name in ("youngs_modulus", "poisson_ratio", "density"):
+        exact = float(getattr(grad, name))
+        assert np.isfinite(exact) and exact != 0.0
+        assert central_difference(forward, material, name, 1e-4) == pytest.approx(exact, rel=1e-4), name
+
+
+def test_only_e_over_rho_matters(column, frictionless):
+    # Scaling E and rho together scales every force and mass alike: the
+    # motion is unchanged, so d ln v / d ln E = -d ln v / d ln rho exactly.
+    _, _, grad = frictionless
+    m = column.material
+    assert float(grad.youngs_modulus) * m.youngs_modulus == pytest.approx(-float(grad.density) * m.density,
+                                                                          rel=1e-9)
+
+
+def test_drive_derivatives_and_jvp(column, frictionless):
+    f, forward, grad = frictionless
+    m = column.material
+    amplitude, frequency = 1e-4, 1 / 42e-6
+    d_amplitude = float(jax.grad(lambda a: f(m, amplitude=a))(amplitude))
+    d_frequency = float(jax.grad(lambda q: f(m, frequency=q))(frequency))
+    fd_amplitude = float(forward(m, amplitude=amplitude * (1 + 1e-4)) - forward(m, amplitude=amplitude * (1 - 1e-4))) \
+        / (2e-4 * amplitude)
+    fd_frequency = float(forward(m, frequency=frequency * (1 + 1e-4)) - forward(m, frequency=frequency * (1 - 1e-4))) \
+        / (2e-4 * frequency)
+    assert d_amplitude == pytest.approx(fd_amplitude, rel=1e-4)
+    assert d_frequency == pytest.approx(fd_frequency, rel=1e-4)
+    # forward mode along a tangent equals the gradient's projection
+    tangent = jax.tree_util.tree_map(jnp.zeros_like, m.astype(jnp.float64))
+    tangent = dataclasses.replace(tangent, youngs_modulus=jnp.asarray(1e9), density=jnp.asarray(10.0))
+    _, along = jax.jvp(f, (m.astype(jnp.float64),), (tangent,))
+    assert float(along) == pytest.approx(1e9 * float(grad.youngs_modulus) + 10.0 * float(grad.density), rel=1e-9)
+
+
+@pytest.mark.slow
+def test_gradient_matches_finite_differences_with_friction_and_damping(column):
+    # Mindlin's stick-slip switch and the dashpot (eta ~ delta^(1/4) as a
+    # contact opens) make the speed only piecewise smooth in the parameters:
+    # central differences converge to the derivative as h -> 0 (2e-3 off at
+    # h = 1e-4, 1e-5 at h = 1e-6, measured), so the step here is 1e-6.
+    material = jw.Material(2.1e10, 0.25, 3200.0, friction=0.5, damping="coeff_restitution",
+                           damping_coefficient=0.9)
+    f = jax.jit(wave_speed_fn(column, "P", 1e-4, material=material, **OPTIONS))
+    grad = jax.jit(jax.grad(f))(material)
+    for name in FIELDS:
+        exact = float(getattr(grad, name))
+        assert np.isfinite(exact) and exact != 0.0, name
+        assert central_difference(f, material, name, 1e-6) == pytest.approx(exact, rel=1e-4), name
+
+
+def test_arrival_times_are_differentiable_and_failed_runs_are_nan(column):
+    f = arrival_times_fn(column, "P", 1e-4, duration=6e-4, n_bins=10)
+    m = column.material
+    t = np.asarray(f(m))
+    reached = ~np.isnan(t)
+    assert reached.sum() >= 4
+    np.testing.assert_allclose(t[reached], f.program.reference.arrival_times("soft")[reached], rtol=1e-12)
+    jac = np.asarray(jax.jacfwd(lambda e: f(dataclasses.replace(m, youngs_modulus=e)))(m.youngs_modulus))
+    assert np.all(np.isfinite(jac[reached])) and np.all(jac[reached][:-1] < 0)   # stiffer: earlier
+    # rows too narrow for the packing overflow: the result is NaN, not a number
+    program = f.program
+    narrow = allocate_neighbors(program.engine, program.particles.reference, program.particles.radius, capacity=2)
+    assert np.isnan(np.asarray(dataclasses.replace(program, rows=narrow).arrival_times(m))).all()
