@@ -1,4 +1,4 @@
-"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, compression, fit."""
+"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, compression, invert, fit."""
 
 from __future__ import annotations
 
@@ -89,6 +89,38 @@ def _compression(args):
     print(f"wrote {args.out / 'compression.csv'}, compression.json and fig2-compression.png")
 
 
+def _invert(args):
+    import dataclasses
+    import math
+
+    from inverse.material import invert_material, parameter_name, read_targets
+    from .seeds import load_column
+    try:
+        targets = read_targets(args.targets, args.column)
+        column = args.column or targets[0].column
+        initial = load_column(column).material
+        for item in args.initial.split(",") if args.initial else []:
+            name, _, value = item.partition("=")
+            initial = dataclasses.replace(initial, **{parameter_name(name.strip()): float(value)})
+        bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
+        result = invert_material(column, targets, tuple(args.params.split(",")), initial, steps=args.steps,
+                                 bins=bins, noise=args.noise, progress=args.json != "-", duration=args.duration,
+                                 dt=args.dt, n_bins=args.n_bins)
+    except ValueError as error:
+        sys.exit(f"jaxwave invert: error: {error}")
+    text = json.dumps(result.to_dict(), indent=2)
+    if args.json == "-":
+        print(text)
+        return
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    for name, value in result.values.items():
+        print(f"{name} = {value:.6g} (+- {100 * result.std_per_percent[name]:.3g} % per 1 % target noise"
+              + (f"; +- {result.std[name]:.3g} at the given noise" if math.isfinite(result.std[name]) else "") + ")")
+    print(f"{'converged' if result.converged else 'not converged'} after {len(result.history)} steps, "
+          f"{result.evaluations} evaluations, {result.seconds:.0f} s")
+
+
 def _fit(args):
     from inverse.powerlaw import fit_table
     result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
@@ -160,6 +192,19 @@ def main(argv=None):
     com.add_argument("--precision", choices=("f64", "f32"), default="f64")
     com.add_argument("--out", type=Path, default=Path("jaxwave-compression"))
 
+    inv = sub.add_parser("invert", help="recover material parameters from measured wave speeds")
+    inv.add_argument("targets", help="CSV: column, kind, amplitude, wave_speed and/or arrival_times (a sweep table)")
+    inv.add_argument("--params", default="E", help="comma-separated: E, nu, rho, mu, e (or Material field names)")
+    inv.add_argument("--column", default=None, help="column of targets without one (shipped name or file)")
+    inv.add_argument("--initial", default=None, help="start values, e.g. E=5e9,mu=0.3 (default: the column's)")
+    inv.add_argument("--bins", default="16,7", help="the speed's two bins, or 'fit'")
+    inv.add_argument("--steps", type=int, default=30)
+    inv.add_argument("--noise", type=float, default=None, help="relative 1-sigma of the targets")
+    inv.add_argument("--duration", type=float, default=4e-3, help="s")
+    inv.add_argument("--dt", type=float, default=1e-6, help="s")
+    inv.add_argument("--n-bins", type=int, default=25)
+    inv.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
+
     fit = sub.add_parser("fit", help="fit v = a P^b to a sweep table")
     fit.add_argument("table", help="CSV with kind, stable_pressure, wave_speed columns")
     fit.add_argument("--by", default=None, help="fit each value of this column separately (e.g. kind)")
@@ -174,7 +219,7 @@ def main(argv=None):
         demo_main(args.out)
     else:
         {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "compression": _compression,
-         "fit": _fit}[args.command](args)
+         "invert": _invert, "fit": _fit}[args.command](args)
 
 
 if __name__ == "__main__":

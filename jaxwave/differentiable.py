@@ -80,9 +80,11 @@ class DifferentiablePulse:
             drives.append((params, release))
         return tuple(drives)
 
-    def energies(self, material: Material, amplitude=None, frequency=None):
+    def energies(self, material: Material, amplitude=None, frequency=None, axis_name=None):
         """(T, n_bins) kinetic energy per bin (J) and a () bool: the run
-        overflowed its rows or lost a grain (its numbers are not to be used)."""
+        overflowed its rows or lost a grain (its numbers are not to be used).
+        ``axis_name``: the ``vmap`` axis when batched (the members then
+        rebuild their rows together, as in :func:`jaxwave.run_batch`)."""
         dtype = self.engine.dtype
         material = material.astype(dtype)
         cast = (lambda x: None if x is None else jnp.asarray(x, dtype))
@@ -92,7 +94,7 @@ class DifferentiablePulse:
 
         @jax.checkpoint
         def one_chunk(s, mat, p):
-            return self.engine.chunk(s, mat, p, n_records=n, remat=True)
+            return self.engine.chunk(s, mat, p, n_records=n, axis_name=axis_name, remat=True)
 
         state, recs = jax.lax.scan(lambda s, _: one_chunk(s, material, p), state, None, length=self.n_chunks)
         ke = (recs.bins.tke + recs.bins.rke).reshape(-1, recs.bins.tke.shape[-1])
@@ -102,9 +104,9 @@ class DifferentiablePulse:
             failed = failed | jnp.any(state.body_pairs.overflow)
         return ke, failed
 
-    def arrival_times(self, material: Material, amplitude=None, frequency=None):
+    def arrival_times(self, material: Material, amplitude=None, frequency=None, axis_name=None):
         """(n_bins,) s, bin 1 first; NaN where not reached or the run failed."""
-        ke, failed = self.energies(material, amplitude, frequency)
+        ke, failed = self.energies(material, amplitude, frequency, axis_name)
         time = jnp.asarray(self.time, ke.dtype)
         if self.kind == "compression":
             u = self.reference.amplitude if amplitude is None else amplitude
@@ -115,12 +117,19 @@ class DifferentiablePulse:
             t = arrival_times(time, ke, "soft")
         return jnp.where(failed, jnp.nan, t)
 
-    def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7)):
+    def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
         """m/s between ``bins`` (numbered from 1), or over all reached bins
         with ``bins="fit"``."""
-        t = self.arrival_times(material, amplitude, frequency)
+        return self.speed_of(self.arrival_times(material, amplitude, frequency, axis_name), bins)
+
+    def speed_of(self, arrivals, bins=(16, 7)):
+        """m/s of ``arrivals`` (n_bins,) between ``bins``, or fitted (``"fit"``)."""
         height = self.reference.bed_height
-        return speed_fit(t, height) if isinstance(bins, str) and bins == "fit" else speed_between(t, height, bins)
+        if isinstance(bins, str):
+            if bins != "fit":
+                raise ValueError(f'bins must be two bin numbers or "fit", got {bins!r}')
+            return speed_fit(arrivals, height)
+        return speed_between(arrivals, height, bins)
 
 
 def differentiable_pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD,

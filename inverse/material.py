@@ -1,0 +1,310 @@
+"""``invert_material``: recover material parameters from measured wave speeds
+(or per-bin arrival times) by optimisation through the simulator.
+
+Each target is one (column, kind, amplitude) condition with a measured
+``wave_speed`` (m/s) and/or ``arrival_times`` (n_bins,) s. The loss is the
+mean over conditions of the squared relative misfits,
+
+    L = mean_k (ln v_k - ln v*_k)^2   (speeds)
+      + mean_k mean_bins ((t_k - t*_k) / mean t*_k)^2   (arrival times),
+
+minimised with optax (L-BFGS by default) over unconstrained coordinates:
+ln theta for positive parameters, a logistic map onto the valid interval
+for Poisson's ratio and a restitution coefficient. Conditions on one column
+and of one kind run as one ``vmap``-batched program over their amplitudes,
+sharded over the local devices like :func:`jaxwave.sweep`.
+
+The uncertainty comes from the curvature: with the residual Jacobian J in
+the unconstrained coordinates (forward mode through the simulator), the
+covariance is s^2 (J^T J)^-1, where s is the given relative ``noise`` of the
+targets, or else estimated from the residuals when there are more residuals
+than parameters. ``std_per_percent`` reports the 1-sigma relative error of
+each parameter per 1 % of target noise, which is meaningful even for
+noiseless targets.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxwave.column import Column
+from jaxwave.differentiable import differentiable_pulse
+from jaxwave.drive import KINDS
+from jaxwave.material import Material
+
+BATCH = "batch"
+ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "rho": "density", "mu": "friction",
+           "damping": "damping_coefficient", "e": "damping_coefficient", "gamma_t": "tangential_damping"}
+PARAMETERS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient",
+              "tangential_damping")
+
+
+def parameter_name(name: str) -> str:
+    """The Material field of ``name`` (a field or an alias such as "E")."""
+    full = ALIASES.get(name, name)
+    if full not in PARAMETERS:
+        raise ValueError(f"unknown material parameter {name!r}: use one of {PARAMETERS} "
+                         f"or the aliases {tuple(ALIASES)}")
+    return full
+
+
+def _interval(name: str, material: Material):
+    """(lo, hi) of a bounded parameter, or None for a positive one."""
+    if name == "poisson_ratio":
+        return (-1.0, 0.5)
+    if name == "damping_coefficient" and material.damping in ("tsuji", "coeff_restitution"):
+        return (0.0, 1.0)
+    return None
+
+
+def _to_free(name, value, material):
+    bounds = _interval(name, material)
+    if bounds is None:
+        return jnp.log(value)
+    lo, hi = bounds
+    x = (value - lo) / (hi - lo)
+    return jnp.log(x / (1 - x))
+
+
+def _from_free(name, z, material):
+    bounds = _interval(name, material)
+    if bounds is None:
+        return jnp.exp(z)
+    lo, hi = bounds
+    return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One measured condition: ``column`` (a shipped name, file or Column),
+    ``kind``, ``amplitude`` (m; m/s for a compression), and the measured
+    ``wave_speed`` (m/s) and/or ``arrival_times`` ((n_bins,) s, NaN: not
+    measured)."""
+
+    column: object
+    kind: str
+    amplitude: float
+    wave_speed: float | None = None
+    arrival_times: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"target kind must be one of {KINDS}, got {self.kind!r}")
+        if not (np.isfinite(self.amplitude) and self.amplitude > 0):
+            raise ValueError(f"target amplitude must be > 0, got {self.amplitude}")
+        if self.wave_speed is None and self.arrival_times is None:
+            raise ValueError("a target needs a wave_speed or arrival_times")
+        if self.wave_speed is not None and not (np.isfinite(self.wave_speed) and self.wave_speed > 0):
+            raise ValueError(f"target wave_speed must be a positive number of m/s, got {self.wave_speed}")
+        if self.arrival_times is not None and not np.isfinite(self.arrival_times).sum() >= 2:
+            raise ValueError("target arrival_times need at least two measured (finite) bins")
+
+
+def read_targets(path, column=None) -> list[Target]:
+    """Targets from a CSV with columns ``kind``, ``amplitude`` and
+    ``wave_speed`` and/or ``arrival_times`` (space-separated s), and
+    ``column`` (or the ``column`` argument). A sweep table is a valid file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"target file {path} does not exist")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"target file {path} has no rows (expected a header and one row per condition)")
+    header = set(rows[0])
+    missing = {"kind", "amplitude"} - header
+    if missing or not header & {"wave_speed", "arrival_times"}:
+        raise ValueError(f"target file {path} needs columns kind, amplitude and wave_speed or arrival_times; "
+                         f"it has {sorted(header)}")
+    if "column" not in header and column is None:
+        raise ValueError(f"target file {path} has no 'column' column: pass the column")
+    targets = []
+    for line, row in enumerate(rows, start=2):
+        try:
+            speed = row.get("wave_speed") or None
+            times = row.get("arrival_times") or None
+            targets.append(Target(row.get("column") or column, row["kind"], float(row["amplitude"]),
+                                  None if speed is None else float(speed),
+                                  None if times is None else np.array([float(t) for t in times.split()])))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"target file {path}, line {line}: {error}") from None
+    return targets
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class InversionResult:
+    """The recovered ``material``; ``values`` {parameter: value}; ``std``
+    {parameter: 1-sigma} (NaN without a noise level or spare residuals);
+    ``std_per_percent`` {parameter: relative 1-sigma per 1 % target noise};
+    ``history``: one dict per step (loss, parameter values, gradient norm);
+    ``loss_history``; ``residuals`` at the end; ``evaluations`` of the loss
+    and gradient; ``converged``; ``seconds``."""
+
+    material: Material
+    values: dict
+    std: dict
+    std_per_percent: dict
+    history: list
+    loss_history: list
+    residuals: np.ndarray
+    evaluations: int
+    converged: bool
+    seconds: float
+
+    def to_dict(self) -> dict:
+        def number(x):
+            return None if not np.isfinite(x) else float(x)
+        return {"values": {k: float(v) for k, v in self.values.items()},
+                "std": {k: number(v) for k, v in self.std.items()},
+                "std_per_percent": {k: number(v) for k, v in self.std_per_percent.items()},
+                "history": self.history, "residuals": [float(r) for r in self.residuals],
+                "evaluations": self.evaluations, "converged": self.converged, "seconds": self.seconds}
+
+
+def _conditions(targets, material, bins, pulse_options):
+    """Group the targets by (column, kind): (program, amplitudes, targets) each."""
+    groups = {}
+    for t in targets:
+        key = (id(t.column) if not isinstance(t.column, (str, Path)) else str(t.column), t.kind)
+        groups.setdefault(key, []).append(t)
+    out = []
+    for members in groups.values():
+        first = members[0]
+        program = differentiable_pulse(first.column, first.kind, first.amplitude, material=material,
+                                       **pulse_options)
+        out.append((program, np.array([t.amplitude for t in members]), members))
+    return out
+
+
+def _sharded(values):
+    """``values`` padded to a multiple of the local devices and sharded along them."""
+    devices = jax.local_devices()
+    size = -(-len(values) // len(devices)) * len(devices)
+    padded = np.concatenate([values, np.repeat(values[-1:], size - len(values))])
+    mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
+    return jax.device_put(jnp.asarray(padded), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH)))
+
+
+def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
+                    steps: int = 30, optimizer=None, tolerance: float = 1e-12, noise: float | None = None,
+                    bins=(16, 7), progress: bool = True, **pulse_options) -> InversionResult:
+    """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
+
+    Args:
+      column: the column of targets that do not name one (or of a target file).
+      targets: :class:`Target` objects, dicts of their fields, or a CSV path
+        (:func:`read_targets`).
+      params: Material fields or aliases ("E", "nu", "rho", "mu", "e").
+      initial: the starting material (default the column's); its model terms
+        (friction, damping) are kept.
+      steps: optimiser steps at most; optimizer: an optax
+        GradientTransformation (default ``optax.lbfgs()``).
+      tolerance: stop when the loss is below this.
+      noise: relative 1-sigma of the targets, for ``std``.
+      bins: the speed's bins (two, numbered from 1) or "fit".
+      pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
+    """
+    from jaxwave.seeds import load_column
+    names = tuple(parameter_name(p) for p in params)
+    if not names or len(set(names)) != len(names):
+        raise ValueError(f"params must name distinct material parameters, got {params!r}")
+    if isinstance(targets, (str, Path)):
+        targets = read_targets(targets, column)
+    targets = [t if isinstance(t, Target) else Target(**{"column": column, **t}) for t in targets]
+    if not targets:
+        raise ValueError("targets must hold at least one condition")
+    if initial is None:
+        source = column if column is not None else targets[0].column
+        initial = (source if isinstance(source, Column) else load_column(source)).material
+    for name in names:
+        if name == "friction" and not initial.frictional:
+            raise ValueError("inverting friction needs a frictional initial material (friction > 0)")
+        if name == "damping_coefficient" and initial.damping is None:
+            raise ValueError("inverting the damping coefficient needs a damped initial material")
+    start = time.perf_counter()
+    conditions = _conditions(targets, initial, bins, pulse_options)
+
+    def residuals(z):
+        material = dataclasses.replace(initial.astype(jnp.float64),
+                                       **{n: _from_free(n, z[i], initial) for i, n in enumerate(names)})
+        out = []
+        for program, amplitudes, members in conditions:
+            def one(a):
+                return program.arrival_times(material, amplitude=a, axis_name=BATCH)
+            times = jax.vmap(one, axis_name=BATCH)(_sharded(amplitudes))[:len(members)]
+            for k, t in enumerate(members):
+                if t.wave_speed is not None:
+                    v = program.speed_of(times[k], bins)
+                    out.append(jnp.log(v) - math.log(t.wave_speed))
+                if t.arrival_times is not None:
+                    measured = jnp.asarray(t.arrival_times)
+                    both = jnp.isfinite(measured) & jnp.isfinite(times[k])
+                    scale = float(np.nanmean(t.arrival_times))
+                    out.append(jnp.where(both, (times[k] - jnp.where(both, measured, 0.0)) / scale, 0.0))
+        return jnp.concatenate([jnp.atleast_1d(r) for r in out])
+
+    def loss(z):
+        r = residuals(z)
+        return jnp.mean(r**2)
+
+    z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
+    if optimizer is None:
+        opt, value_and_grad = optax.lbfgs(), optax.value_and_grad_from_state(loss)
+    else:
+        opt = optax.with_extra_args_support(optimizer)
+        plain = jax.value_and_grad(loss)
+
+        def value_and_grad(z, state):
+            return plain(z)
+
+    @jax.jit
+    def step(z, state):
+        value, grad = value_and_grad(z, state=state)
+        updates, state = opt.update(grad, state, z, value=value, grad=grad, value_fn=loss)
+        return optax.apply_updates(z, updates), state, value, grad
+
+    state = opt.init(z)
+    history, converged, evaluations = [], False, 0
+    for k in range(steps):
+        new_z, new_state, value, grad = step(z, state)
+        searched = optax.tree_utils.tree_get(new_state, "num_linesearch_steps", 0)
+        evaluations += 1 + int(searched)
+        entry = {"step": k, "loss": float(value), "gradient_norm": float(jnp.linalg.norm(grad)),
+                 **{n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}}
+        history.append(entry)
+        if progress:
+            print("  step {step:3d}  loss {loss:.3e}  |grad| {gradient_norm:.2e}  ".format(**entry)
+                  + "  ".join(f"{n} = {entry[n]:.6g}" for n in names), flush=True)
+        if not np.isfinite(value):
+            raise FloatingPointError(
+                f"the loss is {float(value)} at step {k} ({entry}): a pulse did not reach the measured bins "
+                "within the duration (lengthen it, or measure nearer the piston), or a run failed "
+                "(neighbour rows overflowed or a grain escaped: start nearer the answer)")
+        if value < tolerance:
+            converged = True
+            break
+        z, state = new_z, new_state
+
+    r = np.asarray(jax.jit(residuals)(z))
+    jac = np.asarray(jax.jit(jax.jacfwd(residuals))(z))
+    precision = np.linalg.pinv(jac.T @ jac)
+    dof = len(r) - len(names)
+    s = noise if noise is not None else (math.sqrt(float(np.sum(r**2)) / dof) if dof > 0 else math.nan)
+    values = {n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}
+    # d value / d z: value for ln-parameters, the logistic slope for bounded ones
+    slope = {n: float(jax.grad(lambda q, n=n: _from_free(n, q, initial))(z[i])) for i, n in enumerate(names)}
+    std = {n: abs(slope[n]) * s * math.sqrt(precision[i, i]) for i, n in enumerate(names)}
+    per_percent = {n: abs(slope[n]) * 0.01 * math.sqrt(precision[i, i]) / abs(values[n]) for i, n in
+                   enumerate(names)}
+    material = dataclasses.replace(initial, **values)
+    return InversionResult(material, values, std, per_percent, history, [h["loss"] for h in history], r,
+                           evaluations, converged, time.perf_counter() - start)
