@@ -274,6 +274,17 @@ def fit_power_law(pressure, speed, weights=None, *, bootstrap: int = 0, seed: in
                        a_boot_err=a_boot_err, b_boot_err=b_boot_err)
 
 
+def fit_power_law_traced(pressure, speed, steps: int = STEPS):
+    """(a, b) of v = a P^b as traced jax scalars: the same optax solve as
+    :func:`fit_power_law` (no NaN removal, no errors), written in jax so
+    that derivatives flow from simulated speeds (or pressures) into the law."""
+    log_p, log_v = jnp.log(jnp.asarray(pressure)), jnp.log(jnp.asarray(speed))
+    centre = jnp.mean(log_p)
+    design = jnp.stack([jnp.ones_like(log_p), log_p - centre], -1)
+    theta, _, _ = _solve(design, log_v, jnp.ones_like(log_v), steps, None)
+    return jnp.exp(theta[0] - theta[1] * centre), theta[1]
+
+
 def _column(table, key, numeric=True):
     """One column of a list of dicts, a numpy structured array or a dict of arrays; None -> NaN."""
     if isinstance(table, np.ndarray):

@@ -45,6 +45,8 @@ def _pulse(args):
     if args.json != "-":
         print(f"{args.kind} pulse, A = {args.amplitude:g}: wave speed {summary['wave_speed']} m/s (bins 16-7), "
               f"fit {summary['wave_speed_fit']} m/s; {res.wall_seconds:.1f} s", file=sys.stderr)
+    for warning in summary["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _columns_at(pressures, out: Path) -> list:

@@ -44,6 +44,7 @@ class Contacts(NamedTuple):
     wall_energy: jax.Array | None   # (n_grains,)
     virial: jax.Array | None        # (N,) each contact's f_y l_y (N m) split equally between its particles
     wall_force: jax.Array           # () total normal force of the grains on the wall, N
+    max_strain: jax.Array | None = None   # () largest overlap / R_eff of any contact (with energies)
 
 
 def cross(a, b):
@@ -74,7 +75,15 @@ def _pair_terms(material, dt, terms, dr, r_i, r_j, m_eff, v_rel, w_i, w_j, histo
         lever = jnp.where(overlap > 0, r_i - 0.5 * overlap, 0.0)
         torque = -lever[..., None] * cross(normal, f_t)
     energy = hertz_energy(overlap, r_eff, effective_modulus(material)) if with_energy else None
-    return force, torque, new_history, energy
+    strain = _max_strain(overlap, r_eff) if with_energy else None
+    return force, torque, new_history, energy, strain
+
+
+def _max_strain(overlap, r_eff):
+    """() largest overlap / R_eff (0 if nothing touches); a diagnostic, without gradient."""
+    overlap, r_eff = jax.lax.stop_gradient(overlap), jax.lax.stop_gradient(r_eff)
+    touching = overlap > 0
+    return jnp.max(jnp.where(touching, overlap, 0.0) / jnp.where(touching, r_eff, 1.0), initial=0.0)
 
 
 def contact_forces(material: Material, dt, terms: Terms, position, velocity, angular_velocity,
@@ -100,7 +109,7 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
     # Grain rows: gather the partners, reduce along the row.
     j = neighbor_idx
     dr = displacement(position[:n, None, :], gpos[j])
-    f, tq, history, u = _pair_terms(
+    f, tq, history, u, strain = _pair_terms(
         material, dt, terms, dr, radius[:n, None], grad[j],
         1.0 / (1.0 / mass[:n, None] + 1.0 / gmass[j]), velocity[:n, None, :] - gvel[j],
         angular_velocity[:n, None, :] if terms.frictional else None,
@@ -131,13 +140,14 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
         wall_force = jnp.sum(f_n)
         if with_energy:
             wall_energy = hertz_energy(overlap, r_i, effective_modulus(material))
+            strain = jnp.maximum(strain, _max_strain(overlap, r_i))
 
     if terms.n_bodies:
         # Member rows: i is the grain, j the member; members do not spin.
         k = body_idx
         members = position[n:]
         dr_b = displacement(gpos[k], members[:, None, :])
-        fb, tqb, body_history, ub = _pair_terms(
+        fb, tqb, body_history, ub, body_strain = _pair_terms(
             material, dt, terms, dr_b, grad[k], radius[n:, None],
             1.0 / (1.0 / gmass[k] + member_inverse_mass[:, None]), gvel[k] - velocity[n:, None, :],
             gw[k] if terms.frictional else None,
@@ -150,6 +160,7 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
             torque = torque + jax.ops.segment_sum(tqb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
             torque = jnp.concatenate([torque, jnp.zeros_like(members)])
         if with_energy:
+            strain = jnp.maximum(strain, body_strain)
             half = 0.5 * ub
             pair_energy = pair_energy + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
             pair_energy = jnp.concatenate([pair_energy, jnp.sum(half, 1)])
@@ -157,4 +168,4 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
             virial = virial + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
             virial = jnp.concatenate([virial, jnp.sum(half, 1)])
     return Contacts(force, torque, history, wall_history, body_history, pair_energy, wall_energy, virial,
-                    wall_force)
+                    wall_force, strain)

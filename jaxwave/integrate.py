@@ -83,6 +83,7 @@ class Record:
     gravitational_energy: jax.Array
     wall_force: jax.Array        # () normal force of the grains on the wall, N
     body_force: jax.Array        # (B,) y force of the grains on each rigid body, N
+    max_strain: jax.Array        # () largest overlap / R_eff of any contact
     bins: Bins | None = None
     position: jax.Array | None = None
     velocity: jax.Array | None = None
@@ -392,7 +393,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                 state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None,
                 c.virial, p.bin_width * (width**2 if width else np.nan))
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
-                      body_contact, **extra)
+                      body_contact, c.max_strain, **extra)
 
     def chunk(state: State, material: Material, p: Particles, n_records: int, axis_name: str | None = None,
               remat: bool = False):

@@ -30,7 +30,7 @@ from .column import Column
 from .drive import PERIOD, pulse_scene, validate_drive
 from .material import Material
 from .observe import Bins, BinSpec
-from .simulate import RunResult, run, run_batch
+from .simulate import RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
@@ -121,6 +121,30 @@ class PulseResult:
         return self.confining_pressure + self.induced_pressure
 
     @property
+    def drive_speed(self) -> float:
+        """m/s: the largest speed of the drive (the piston's, or the S layer's)."""
+        if self.kind == "compression":
+            return self.amplitude
+        return 2 * np.pi * self.amplitude / self.period
+
+    @property
+    def peak_speed(self) -> float:
+        """m/s: the fastest grain velocity component at any record, or the drive's if faster."""
+        return max(float(self.bins.vmax.max()), self.drive_speed)
+
+    @property
+    def max_strain(self) -> float:
+        """The largest overlap / R_eff of any contact at any record."""
+        return float(np.max(self.run.max_strain))
+
+    @property
+    def warnings(self) -> list[str]:
+        """Where the run left the model's validity (:func:`jaxwave.simulate.diagnose`)."""
+        grains = self.column.group == 0
+        dt = float(self.time[-1]) / self.n_steps
+        return diagnose(self.run, self.material, dt, 2 * float(self.column.radius[grains].min()), self.peak_speed)
+
+    @property
     def wall_seconds(self) -> float:
         return self.run.wall_seconds
 
@@ -144,6 +168,7 @@ class PulseResult:
                 "stable_pressure": number(self.stable_pressure),
                 "wave_speed": number(self.wave_speed()), "wave_speed_fit": number(self.wave_speed_fit()),
                 "arrival_times": [number(t) for t in self.arrival_times()],
+                "max_strain": self.max_strain, "peak_speed": self.peak_speed, "warnings": self.warnings,
                 "n_particles": self.column.n_particles, "n_steps": self.n_steps,
                 "wall_seconds": self.wall_seconds, "particle_steps_per_second": self.particle_steps_per_second}
 

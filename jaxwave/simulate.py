@@ -28,6 +28,10 @@ from .scene import Scene
 
 # dt must resolve a collision: at least this many steps per Hertz contact.
 STEPS_PER_COLLISION = 10
+# After a run: warn below this many steps per contact at the peak speed, and
+# above this overlap / R_eff (Hertz theory assumes small strains).
+RESOLVED_STEPS = 20
+HERTZ_STRAIN = 0.1
 
 
 class SimulationError(RuntimeError):
@@ -70,6 +74,7 @@ class RunResult:
     wall_seconds: float
     neighbor_path: str
     reallocations: int
+    max_strain: np.ndarray | None = None    # (T,) largest overlap / R_eff of any contact at each record
 
     @property
     def total_energy(self) -> np.ndarray:
@@ -101,6 +106,25 @@ def check_timestep(scene: Scene, material: Material, dt: float, impact_speed: fl
             f"dt must be <= t_c/{STEPS_PER_COLLISION} = {t_c / STEPS_PER_COLLISION:.3g} s (Hertz collision time "
             f"t_c = {t_c:.3g} s for d = {2 * radius.min():.3g} m at {impact_speed:.3g} m/s), got {dt}")
     return t_c
+
+
+def diagnose(result: RunResult, material: Material, dt: float, diameter: float, peak_speed: float) -> list[str]:
+    """Warnings (strings) for a finished run: contacts strained beyond
+    ``HERTZ_STRAIN`` (overlap / R_eff), and collisions at ``peak_speed`` (m/s,
+    the fastest grain or drive) between grains of ``diameter`` (m) lasting
+    fewer than ``RESOLVED_STEPS`` steps of ``dt`` (eq. 1)."""
+    out = []
+    if result.max_strain is not None and len(result.max_strain):
+        k = int(np.argmax(result.max_strain))
+        if result.max_strain[k] > HERTZ_STRAIN:
+            out.append(f"contact overlap reached {result.max_strain[k]:.3g} R_eff at t = {result.time[k]:.4g} s: "
+                       f"Hertz contact holds for overlaps below {HERTZ_STRAIN} R_eff")
+    if peak_speed > 0:
+        steps = float(hertz_collision_time(material, diameter, peak_speed)) / dt
+        if steps < RESOLVED_STEPS:
+            out.append(f"collisions at the peak speed {peak_speed:.3g} m/s last {steps:.1f} steps of {dt:.3g} s "
+                       f"(fewer than {RESOLVED_STEPS}: under-resolved; reduce dt)")
+    return out
 
 
 def _chunk_plan(n_records: int, records_per_chunk: int):
@@ -260,7 +284,8 @@ def _result(engine: Engine, scene: Scene, state: State, records, n_steps, wall, 
     return RunResult(rec.time, rec.kinetic_energy, rec.rotational_energy, rec.pair_energy,
                      rec.wall_energy, rec.gravitational_energy, rec.wall_force, rec.body_force,
                      per_particle["position"], per_particle["velocity"], per_particle["angular_velocity"],
-                     rec.bins, scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations)
+                     rec.bins, scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations,
+                     rec.max_strain)
 
 
 BATCH = "batch"   # the vmap axis of a batched run

@@ -232,3 +232,20 @@ def test_read_table_and_fit_table_round_trip(tmp_path):
     assert (overall["a"], overall["b"]) == (pytest.approx(a, rel=1e-6), pytest.approx(b, rel=1e-6))
     with pytest.raises(ValueError, match="no column 'speed'"):
         fit_table(path, speed_key="speed")
+
+
+def test_traced_fit_matches_and_differentiates_like_the_closed_form():
+    import jax
+    import jax.numpy as jnp
+
+    from inverse import fit_power_law_traced
+    p = np.array([100.0, 1e3, 1e4, 5e4])
+    v = 20 * p**0.19 * np.array([1.01, 0.99, 1.0, 1.02])
+    a, b = fit_power_law_traced(p, v)
+    fit = fit_power_law(p, v)
+    assert float(a) == pytest.approx(fit.a, rel=1e-9) and float(b) == pytest.approx(fit.b, rel=1e-9)
+    # least squares in log space: db/dv_k = (ln p_k - mean ln p) / (S_xx v_k)
+    x = np.log(p) - np.log(p).mean()
+    exact = x / np.sum(x**2) / v
+    np.testing.assert_allclose(jax.jacfwd(lambda s: fit_power_law_traced(p, s)[1])(jnp.asarray(v)), exact,
+                               rtol=1e-8)
