@@ -1,7 +1,8 @@
 """Derivatives of the P-wave speed through a whole pulse on a seed column.
 
 For a 1 mm, 24 kHz P pulse on seed-1000Pa (4000 steps of 1 us): jax.grad of
-the wave speed (bins 16 -> 7, soft arrivals) with respect to E, nu, rho,
+the wave speed (fitted over the reached bins, soft arrivals: a 1 mm pulse
+does not reach bin 7 within 4 ms) with respect to E, nu, rho,
 mu, the damping coefficient, the amplitude and the frequency, each checked
 against central finite differences of the same simulator; the
 dimensionless sensitivities d ln v / d ln theta; and the time and compiled
@@ -12,7 +13,7 @@ E, nu, rho, A and f are taken on the frictionless, undamped column
 restitution-coefficient damping e = 0.9, where the speed is only piecewise
 smooth (stick-slip, dashpots opening), so h = 1e-6.
 
-    python examples/gradient_check.py [--column seed-1000Pa] [--duration 4e-3] [--json FILE]
+    python examples/gradient_check.py [--column seed-1000Pa] [--duration 4e-3] [--bins fit|16,7] [--json FILE]
 """
 
 from __future__ import annotations
@@ -69,8 +70,10 @@ def main():
     parser.add_argument("--column", default="seed-1000Pa")
     parser.add_argument("--amplitude", type=float, default=1e-3)
     parser.add_argument("--duration", type=float, default=4e-3)
+    parser.add_argument("--bins", default="fit", help="'fit' or two bins, e.g. 16,7")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
+    bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
     column = jw.load_column(args.column)
     plain = column.material
     rough = jw.Material(plain.youngs_modulus, plain.poisson_ratio, plain.density, friction=0.5,
@@ -83,7 +86,7 @@ def main():
             ("frictionless", plain, ("youngs_modulus", "poisson_ratio", "density"),
              {"amplitude": args.amplitude, "frequency": 1 / 42e-6}, 1e-4),
             ("mu = 0.5, e = 0.9", rough, ("friction", "damping_coefficient"), {}, 1e-6)]:
-        f = wave_speed_fn(column, "P", args.amplitude, duration=args.duration, material=material)
+        f = wave_speed_fn(column, "P", args.amplitude, bins=bins, duration=args.duration, material=material)
         v, rows, t_forward, t_grad, mem_forward, mem_grad = check(f, material, fields, drive, h)
         print(f"  {label}: v = {v:.3f} m/s; forward {t_forward:.1f} s, gradient {t_grad:.1f} s "
               f"({t_grad / t_forward:.1f}x); compiled memory forward {mem_forward / 2**20:.0f} MiB, "

@@ -28,9 +28,9 @@ import numpy as np
 
 from .column import Column
 from .drive import PERIOD, pulse_scene, validate_drive
-from .material import Material
+from .material import Material, hertz_collision_time
 from .observe import Bins, BinSpec
-from .simulate import RunResult, diagnose, run, run_batch
+from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
@@ -171,6 +171,18 @@ class PulseResult:
                 "max_strain": self.max_strain, "peak_speed": self.peak_speed, "warnings": self.warnings,
                 "n_particles": self.column.n_particles, "n_steps": self.n_steps,
                 "wall_seconds": self.wall_seconds, "particle_steps_per_second": self.particle_steps_per_second}
+
+
+def largest_timestep(column: Column, kind: str, amplitude: float, period: float = PERIOD,
+                     material: Material | None = None) -> float:
+    """The largest dt (s) a pulse accepts: t_c / STEPS_PER_COLLISION at twice
+    the drive's top speed (eq. 1, smallest grain), and period / 10."""
+    material = column.material if material is None else material
+    fastest = amplitude if kind == "compression" else 2 * np.pi * amplitude / period
+    grains = column.group == 0
+    t_c = float(hertz_collision_time(material, 2 * column.radius[grains].min(), max(1.0, 2 * fastest)))
+    dt = t_c / STEPS_PER_COLLISION
+    return dt if kind == "compression" else min(dt, period / 10)
 
 
 def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD, duration: float = DURATION,
