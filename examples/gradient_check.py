@@ -8,10 +8,13 @@ against central finite differences of the same simulator; the
 dimensionless sensitivities d ln v / d ln theta; and the time and compiled
 memory of the gradient against a forward run.
 
-E, nu, rho, A and f are taken on the frictionless, undamped column
-(h = 1e-4); mu and e on the same column with Mindlin friction mu = 0.5 and
-restitution-coefficient damping e = 0.9, where the speed is only piecewise
-smooth (stick-slip, dashpots opening), so h = 1e-6.
+E, nu, rho, A and f are taken on the frictionless, undamped column; mu and
+e on the same column with Mindlin friction mu = 0.5 and
+restitution-coefficient damping e = 0.9. The relative step is h = 1e-6:
+soft arrival times of weak, double-peaked bins curve sharply (measured on
+this pulse: central differences at h = 1e-4 are off by up to 87 % in bin 11,
+at 1e-5 by 5e-5, at 1e-6 by 2e-5), and stick-slip and opening dashpots make
+the frictional speed only piecewise smooth.
 
     python examples/gradient_check.py [--column seed-1000Pa] [--duration 4e-3] [--bins fit|16,7] [--json FILE]
 """
@@ -71,6 +74,8 @@ def main():
     parser.add_argument("--amplitude", type=float, default=1e-3)
     parser.add_argument("--duration", type=float, default=4e-3)
     parser.add_argument("--bins", default="fit", help="'fit' or two bins, e.g. 16,7")
+    parser.add_argument("--friction-duration", type=float, default=1e-3,
+                        help="s of the frictional check (at 4e-3 the FD check does not agree: see README)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
@@ -82,13 +87,13 @@ def main():
     print(f"{args.column}: P pulse A = {args.amplitude * 1e3:g} mm, {args.duration * 1e3:g} ms, "
           f"{column.n_particles} particles")
     print(f"{'parameter':>20} {'value':>10} {'AD dv/dθ':>13} {'FD dv/dθ':>13} {'rel. diff':>9} {'dlnv/dlnθ':>9}")
-    for label, material, fields, drive, h in [
+    for label, material, fields, drive, h, duration in [
             ("frictionless", plain, ("youngs_modulus", "poisson_ratio", "density"),
-             {"amplitude": args.amplitude, "frequency": 1 / 42e-6}, 1e-4),
-            ("mu = 0.5, e = 0.9", rough, ("friction", "damping_coefficient"), {}, 1e-6)]:
-        f = wave_speed_fn(column, "P", args.amplitude, bins=bins, duration=args.duration, material=material)
+             {"amplitude": args.amplitude, "frequency": 1 / 42e-6}, 1e-6, args.duration),
+            ("mu = 0.5, e = 0.9", rough, ("friction", "damping_coefficient"), {}, 1e-6, args.friction_duration)]:
+        f = wave_speed_fn(column, "P", args.amplitude, bins=bins, duration=duration, material=material)
         v, rows, t_forward, t_grad, mem_forward, mem_grad = check(f, material, fields, drive, h)
-        print(f"  {label}: v = {v:.3f} m/s; forward {t_forward:.1f} s, gradient {t_grad:.1f} s "
+        print(f"  {label}, {duration * 1e3:g} ms: v = {v:.3f} m/s; forward {t_forward:.1f} s, gradient {t_grad:.1f} s "
               f"({t_grad / t_forward:.1f}x); compiled memory forward {mem_forward / 2**20:.0f} MiB, "
               f"gradient {mem_grad / 2**20:.0f} MiB")
         for name, value, exact, fd in rows:

@@ -1,6 +1,6 @@
 """Recover Young's modulus from wave speeds, through the simulator.
 
-Target speeds are simulated with E = 2.1e10 Pa (LL chondrite) for 1 mm P
+Target speeds are simulated with E = 2.1e10 Pa (LL chondrite) for 2 mm P
 pulses at three confining pressures (the shipped seed columns at 100 Pa,
 1 kPa and 10 kPa); ``inverse.invert_material`` starts from E = 5e9 Pa and
 recovers E by L-BFGS through the simulator, printing each step. Then the
@@ -10,9 +10,10 @@ gradient graph, giving d a / d ln E and d b / d ln E.
 The speed is measured between bins ``--bins`` (near the piston, so that even
 the slow waves of the softest start reach them within ``--duration``).
 ``--depth`` keeps only the top of each column (lowered onto the wall), for a
-quicker run.
+quicker run (its unsupported bottom relaxes, so at 10 kPa the lower bins see
+that motion too).
 
-    python examples/invert_youngs_modulus.py [--depth 0.6] [--duration 3e-3] [--json FILE]
+    python examples/invert_youngs_modulus.py [--duration 2.5e-3] [--bins 24,20] [--json FILE]
 """
 
 from __future__ import annotations
@@ -49,9 +50,9 @@ def top_of(column: jw.Column, depth: float | None) -> jw.Column:
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--depth", type=float, default=None, help="m of each column to keep (default all)")
-    parser.add_argument("--duration", type=float, default=3e-3, help="s")
+    parser.add_argument("--duration", type=float, default=2.5e-3, help="s")
     parser.add_argument("--bins", default="24,20", help="the speed's two bins (numbered from the wall)")
-    parser.add_argument("--amplitude", type=float, default=1e-3, help="m")
+    parser.add_argument("--amplitude", type=float, default=2e-3, help="m")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     bins = tuple(int(b) for b in args.bins.split(","))
@@ -61,7 +62,7 @@ def main():
     truth = columns[0].material
     assert truth.youngs_modulus == TRUE_E
 
-    print(f"Targets: 1 mm P pulses with E = {TRUE_E:.3g} Pa, speed between bins {bins}")
+    print(f"Targets: {args.amplitude * 1e3:g} mm P pulses with E = {TRUE_E:.3g} Pa, speed between bins {bins}")
     programs = [differentiable_pulse(c, "P", args.amplitude, **options) for c in columns]
     targets = []
     for name, column, program in zip(COLUMNS, columns, programs):

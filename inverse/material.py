@@ -195,7 +195,8 @@ def _sharded(values):
 
 
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
-                    steps: int = 30, optimizer=None, tolerance: float = 1e-12, noise: float | None = None,
+                    steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
+                    noise: float | None = None,
                     bins=(16, 7), progress: bool = True, **pulse_options) -> InversionResult:
     """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
 
@@ -208,7 +209,8 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         (friction, damping) are kept.
       steps: optimiser steps at most; optimizer: an optax
         GradientTransformation (default ``optax.lbfgs()``).
-      tolerance: stop when the loss is below this.
+      tolerance: stop when the loss is below this, or (converged to a
+        stationary point) the gradient norm below ``gradient_tolerance``.
       noise: relative 1-sigma of the targets, for ``std``.
       bins: the speed's bins (two, numbered from 1) or "fit".
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
@@ -289,7 +291,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
                 f"the loss is {float(value)} at step {k} ({entry}): a pulse did not reach the measured bins "
                 "within the duration (lengthen it, or measure nearer the piston), or a run failed "
                 "(neighbour rows overflowed or a grain escaped: start nearer the answer)")
-        if value < tolerance:
+        if value < tolerance or entry["gradient_norm"] < gradient_tolerance:
             converged = True
             break
         z, state = new_z, new_state

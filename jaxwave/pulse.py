@@ -23,6 +23,7 @@ t = 0); see :mod:`jaxwave.wavespeed`.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 
@@ -173,6 +174,28 @@ class PulseResult:
                 "wall_seconds": self.wall_seconds, "particle_steps_per_second": self.particle_steps_per_second}
 
 
+F32_RESOLUTION = 10     # f32 is refused-with-a-warning when static overlaps are below this many f32 ulps of y
+
+
+def check_precision(column: Column, precision: str, material: Material | None = None):
+    """Warn when f32 cannot hold the column's static state: its contact
+    overlaps at P_c (Hertz, for the mean grain under P_c d^2) are below
+    ``F32_RESOLUTION`` units of f32 rounding at the bed's height."""
+    if precision != "f32":
+        return
+    from .column import _hertz_overlap
+    from .material import effective_modulus
+    material = column.material if material is None else material
+    r = float(np.mean(column.radius[column.group == 0]))
+    overlap = _hertz_overlap(column.confining_pressure * (2 * r) ** 2, r / 2, float(effective_modulus(material)))
+    ulp = float(np.spacing(np.float32(column.bed_height)))
+    if overlap < F32_RESOLUTION * ulp:
+        warnings.warn(f"precision='f32' cannot resolve this column's static state: contact overlaps at "
+                      f"P_c = {column.confining_pressure:g} Pa are ~{overlap:.2g} m, below {F32_RESOLUTION} f32 "
+                      f"units ({ulp:.2g} m) at y = {column.bed_height:.3g} m; the column will not stay at rest. "
+                      "Use 'f64' (DESIGN.md §3).", stacklevel=3)
+
+
 def largest_timestep(column: Column, kind: str, amplitude: float, period: float = PERIOD,
                      material: Material | None = None) -> float:
     """The largest dt (s) a pulse accepts: t_c / STEPS_PER_COLLISION at twice
@@ -188,7 +211,7 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
 def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD, duration: float = DURATION,
           dt: float = DT, record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
           material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
-          progress: bool | None = None) -> PulseResult:
+          progress: bool | None = None, skin: float | None = None) -> PulseResult:
     """Send a pulse into ``column`` (a :class:`Column`, a shipped name such
     as ``"seed-1000Pa"`` or a file path) and record it.
 
@@ -200,15 +223,16 @@ def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERI
       n_bins: bins along the bed; precision: "f64" or "f32".
       material: default the column's.
       shear_depth: m of grains under the piston an S pulse drives.
+      skin: neighbour skin, m (default 0.2 max radius; see :func:`jaxwave.run`).
     """
     return pulses(column, kind, [amplitude], period, duration, dt, record_every, n_bins, precision, material,
-                  n_periods, shear_depth, progress, batched=False)[0]
+                  n_periods, shear_depth, progress, batched=False, skin=skin)[0]
 
 
 def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: float = DURATION, dt: float = DT,
            record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
            material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
-           progress: bool | None = None, batched: bool = True) -> list[PulseResult]:
+           progress: bool | None = None, batched: bool = True, skin: float | None = None) -> list[PulseResult]:
     """Pulses of one kind and several ``amplitudes`` on one column (arguments
     as :func:`pulse`), run as one ``vmap``-batched program (``batched``) or
     one after another."""
@@ -220,6 +244,7 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
         validate_drive(kind, amplitude, period, dt, n_periods)
     if not duration > 0:
         raise ValueError(f"duration must be > 0 s, got {duration}")
+    check_precision(column, precision, material)
     n_steps = int(round(duration / dt / record_every)) * record_every
     material = column.material if material is None else material
     scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth, dt) for a in amplitudes]
@@ -227,8 +252,10 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
     bins = BinSpec(n_bins, column.bed_height, column.group == 0)
     options = dict(precision=precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
     if batched:
+        if skin is not None:
+            raise ValueError("skin is not an option of batched pulses (they use the default)")
         runs = run_batch(scenes, material, dt, n_steps, record_every, **options)
     else:
-        runs = [run(scene, material, dt, n_steps, record_every, **options) for scene in scenes]
+        runs = [run(scene, material, dt, n_steps, record_every, skin=skin, **options) for scene in scenes]
     return [PulseResult(kind, a, float(period), int(n_periods), column, res.time, res.bins, res.body_force[:, 0],
                         res.wall_force, column.bed_height, material, res) for a, res in zip(amplitudes, runs)]

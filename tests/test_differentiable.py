@@ -118,3 +118,18 @@ def test_arrival_times_are_differentiable_and_failed_runs_are_nan(column):
     program = f.program
     narrow = allocate_neighbors(program.engine, program.particles.reference, program.particles.radius, capacity=2)
     assert np.isnan(np.asarray(dataclasses.replace(program, rows=narrow).arrival_times(m))).all()
+
+
+@pytest.mark.slow
+def test_gradient_on_a_seed_column_matches_finite_differences():
+    # 1 mm P pulse on seed-1000Pa (3980 particles, 2000 steps), speed fitted
+    # over the reached bins. The soft arrivals of weak, double-peaked bins
+    # curve sharply, so the step is h = 1e-6 (examples/gradient_check.py:
+    # at h = 1e-4 one bin is off by 87 %, at 1e-6 all agree to 2e-5).
+    column = jw.load_column("seed-1000Pa")
+    f = jax.jit(wave_speed_fn(column, "P", 1e-3, duration=2e-3, bins="fit"))
+    grad = jax.jit(jax.grad(f))(column.material)
+    for name in ("youngs_modulus", "poisson_ratio"):
+        exact = float(getattr(grad, name))
+        assert np.isfinite(exact) and exact != 0.0
+        assert central_difference(f, column.material, name, 1e-6) == pytest.approx(exact, rel=1e-4), name
