@@ -19,6 +19,7 @@ def column():
     return top_of_seed()
 
 
+@pytest.mark.slow
 def test_recovers_youngs_modulus_from_a_speed_and_arrival_times(column):
     # Noiseless targets at E = 2.1e10 Pa: a wave speed at A = 0.1 mm and the
     # per-bin arrival times at 0.2 mm (one batched program over the two).
