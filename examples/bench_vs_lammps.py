@@ -22,6 +22,7 @@ import os
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -29,17 +30,17 @@ import jaxwave as jw  # noqa: E402
 from jaxwave.drive import pulse_scene  # noqa: E402
 from jaxwave.observe import BinSpec  # noqa: E402
 from jaxwave.pulse import pulses  # noqa: E402
-from jaxwave.wavespeed import arrival_times, speed_between  # noqa: E402
+from jaxwave.wavespeed import arrival_times, speed_fit  # noqa: E402
 from validate_lammps import lammps_pulse  # noqa: E402
 
 AMPLITUDE, PERIOD = 1e-3, 42e-6
 
 
 def jaxwave_pulse(column, material, precision, duration):
-    """(wave speed 16-7, seconds of the second run)."""
+    """(wave speed fitted over the reached bins, seconds of the second run)."""
     jw.pulse(column, "P", AMPLITUDE, duration=duration, material=material, precision=precision)
     res = jw.pulse(column, "P", AMPLITUDE, duration=duration, material=material, precision=precision)
-    return res.wave_speed(), res.wall_seconds
+    return res.wave_speed_fit(), res.wall_seconds
 
 
 def term_costs(column, steps=1000):
@@ -58,9 +59,9 @@ def term_costs(column, steps=1000):
     out = []
     for label, material, binned in cases:
         bins = BinSpec(25, column.bed_height, column.group == 0) if binned else None
-        for _ in range(2):
-            res = jw.run(scene, material, 1e-6, steps, 4, bins=bins, impact_speed=2 * 2 * np.pi * AMPLITUDE / PERIOD)
-        out.append((label, res.particle_steps_per_second))
+        rates = [jw.run(scene, material, 1e-6, steps, 4, bins=bins, impact_speed=2 * 2 * np.pi * AMPLITUDE / PERIOD,
+                        chunk_steps=steps).particle_steps_per_second for _ in range(3)]
+        out.append((label, max(rates[1:])))      # the first run compiles
     return out
 
 
@@ -70,6 +71,7 @@ def main():
     parser.add_argument("--duration", type=float, default=4e-3)
     parser.add_argument("--sweep-pulses", type=int, default=16)
     parser.add_argument("--sweep-duration", type=float, default=1e-3)
+    parser.add_argument("--only", choices=("pulses", "sweep", "terms"), default=None, help="run one part")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     column = jw.load_column(args.column)
@@ -77,15 +79,15 @@ def main():
     report = {"column": args.column, "n_particles": n, "steps": steps, "cores": os.cpu_count(), "cases": []}
     print(f"{args.column}: {n} particles, {steps} steps of 1 us, 1 mm P pulse, bins every 4 steps; "
           f"{os.cpu_count()} cores\n")
-    print("| code | contacts | setting | wall s | particle-steps/s | wave speed 16-7 (m/s) |")
+    print("| code | contacts | setting | wall s | particle-steps/s | wave speed, fit (m/s) |")
     print("|---|---|---|---|---|---|")
     best_lammps = {}
-    for friction in (0.0, 0.5):
+    for friction in (0.0, 0.5) if args.only in (None, "pulses") else ():
         contacts = "frictionless" if friction == 0 else "Mindlin mu = 0.5"
         for threads in (1, 2):
             (t, ke), seconds, _ = lammps_pulse(column, AMPLITUDE, PERIOD, args.duration, friction=friction,
                                                threads=threads)
-            speed = float(speed_between(arrival_times(t, ke), column.bed_height))
+            speed = float(speed_fit(arrival_times(t, ke), column.bed_height))
             rate = n * steps / seconds
             best_lammps[friction] = max(best_lammps.get(friction, (0, 0)), (rate, speed))
             print(f"| LAMMPS | {contacts} | {threads} OpenMP thread{'s' if threads > 1 else ''} | {seconds:.2f} | "
@@ -105,20 +107,26 @@ def main():
                                         rate=rate, ratio=ratio, speed=speed))
 
     k = args.sweep_pulses
+    if args.only not in (None, "sweep"):
+        k = 0
     amplitudes = list(np.geomspace(1e-4, 2e-3, k))
-    lammps_seconds = sum(lammps_pulse(column, a, PERIOD, args.sweep_duration)[1] for a in amplitudes)
+    lammps_seconds = k and sum(lammps_pulse(column, a, PERIOD, args.sweep_duration)[1] for a in amplitudes)
     timings = {}
-    for batched in (True, False):
+    for batched in (True, False) if k else ():
         pulses(column, "P", amplitudes if batched else amplitudes[:1], duration=16e-6, batched=batched)
         results = pulses(column, "P", amplitudes, duration=args.sweep_duration, batched=batched)
         timings[batched] = sum(r.wall_seconds for r in results)
-    print(f"\n{k}-pulse sweep of {args.sweep_duration * 1e3:g} ms pulses:")
-    print(f"  LAMMPS one after another (1 thread): {lammps_seconds:.1f} s")
-    for batched, seconds in timings.items():
-        print(f"  jaxwave {'batched   ' if batched else 'one by one'}: {seconds:.1f} s "
-              f"({lammps_seconds / seconds:.2f}x LAMMPS)")
-    report["sweep"] = {"pulses": k, "lammps_seconds": lammps_seconds, "batched_seconds": timings[True],
-                       "sequential_seconds": timings[False]}
+    if k:
+        print(f"\n{k}-pulse sweep of {args.sweep_duration * 1e3:g} ms pulses on {len(jax.local_devices())} "
+              "jax device(s):")
+        print(f"  LAMMPS one after another (1 thread): {lammps_seconds:.1f} s")
+        for batched, seconds in timings.items():
+            print(f"  jaxwave {'batched   ' if batched else 'one by one'}: {seconds:.1f} s "
+                  f"({lammps_seconds / seconds:.2f}x LAMMPS)")
+        report["sweep"] = {"pulses": k, "lammps_seconds": lammps_seconds, "batched_seconds": timings[True],
+                           "sequential_seconds": timings[False], "devices": len(jax.local_devices())}
+    if args.only not in (None, "terms"):
+        return
 
     print("\nStep cost per model term (jaxwave f64, 1000 steps of the P-pulse scene):")
     print("| terms | particle-steps/s | cost per step vs Hertz only |")
