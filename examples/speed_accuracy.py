@@ -43,7 +43,7 @@ def measure(column, duration, kind="P", **options):
         warnings.simplefilter("always")
         jw.pulse(column, kind, AMPLITUDE, duration=duration, **options)
         res = jw.pulse(column, kind, AMPLITUDE, duration=duration, **options)
-    return res, res.wall_seconds, [str(w.message) for w in caught]
+    return res, res.wall_seconds, [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
 
 
 def errors(res, ref):
