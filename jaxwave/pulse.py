@@ -30,7 +30,7 @@ import numpy as np
 from .column import Column
 from .drive import PERIOD, pulse_scene, validate_drive
 from .material import Material, hertz_collision_time
-from .observe import Bins, BinSpec
+from .observe import Bins, BinSpec, bin_index
 from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
@@ -74,9 +74,8 @@ class PulseResult:
         """(n_bins,) kg of bed grains in each bin at t = 0."""
         grains = self.column.group == 0
         mass = self.material.density * 4.0 / 3.0 * np.pi * self.column.radius[grains] ** 3
-        width = self.bed_height / self.n_bins
-        index = np.clip(np.floor(self.column.position[grains, 1] / width), 0, self.n_bins - 1).astype(int)
-        return np.bincount(index, mass, self.n_bins)
+        index = bin_index(self.column.position[grains, 1], True, self.bed_height / self.n_bins, self.n_bins)
+        return np.bincount(np.asarray(index), mass, self.n_bins)
 
     def arrival_times(self, method: str | None = None, threshold: float = THRESHOLD) -> np.ndarray:
         """(n_bins,) s, bin 1 first; NaN where not reached."""
@@ -122,16 +121,9 @@ class PulseResult:
         return self.confining_pressure + self.induced_pressure
 
     @property
-    def drive_speed(self) -> float:
-        """m/s: the largest speed of the drive (the piston's, or the S layer's)."""
-        if self.kind == "compression":
-            return self.amplitude
-        return 2 * np.pi * self.amplitude / self.period
-
-    @property
     def peak_speed(self) -> float:
         """m/s: the fastest grain velocity component at any record, or the drive's if faster."""
-        return max(float(self.bins.vmax.max()), self.drive_speed)
+        return max(float(self.bins.vmax.max()), drive_speed(self.kind, self.amplitude, self.period))
 
     @property
     def max_strain(self) -> float:
@@ -174,6 +166,11 @@ class PulseResult:
                 "wall_seconds": self.wall_seconds, "particle_steps_per_second": self.particle_steps_per_second}
 
 
+def drive_speed(kind: str, amplitude: float, period: float = PERIOD) -> float:
+    """m/s: the drive's top speed (the piston's, or the S layer's)."""
+    return amplitude if kind == "compression" else 2 * np.pi * amplitude / period
+
+
 F32_RESOLUTION = 10     # f32 is refused-with-a-warning when static overlaps are below this many f32 ulps of y
 
 
@@ -201,9 +198,9 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
     """The largest dt (s) a pulse accepts: t_c / STEPS_PER_COLLISION at twice
     the drive's top speed (eq. 1, smallest grain), and period / 10."""
     material = column.material if material is None else material
-    fastest = amplitude if kind == "compression" else 2 * np.pi * amplitude / period
     grains = column.group == 0
-    t_c = float(hertz_collision_time(material, 2 * column.radius[grains].min(), max(1.0, 2 * fastest)))
+    t_c = float(hertz_collision_time(material, 2 * column.radius[grains].min(),
+                                     max(1.0, 2 * drive_speed(kind, amplitude, period))))
     dt = t_c / STEPS_PER_COLLISION
     return dt if kind == "compression" else min(dt, period / 10)
 
@@ -248,7 +245,7 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
     n_steps = int(round(duration / dt / record_every)) * record_every
     material = column.material if material is None else material
     scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth, dt) for a in amplitudes]
-    fastest = max(amplitudes) if kind == "compression" else 2 * np.pi * max(amplitudes) / period
+    fastest = drive_speed(kind, max(amplitudes), period)
     bins = BinSpec(n_bins, column.bed_height, column.group == 0)
     options = dict(precision=precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
     if batched:
