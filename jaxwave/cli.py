@@ -183,7 +183,8 @@ def main(argv=None):
     swp.add_argument("--duration", type=float, default=8e-3, help="s")
     swp.add_argument("--dt", type=float, default=1e-6, help="s")
     swp.add_argument("--precision", choices=("f64", "f32"), default="f64")
-    swp.add_argument("--batch-size", type=int, default=8)
+    swp.add_argument("--batch-size", type=int, default=None,
+                     help="pulses per batched program (default 1 on CPU, where it is faster; 16 on accelerators)")
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
 
     com = sub.add_parser("compression", help="constant-velocity compression fronts vs P_c (paper Fig. 2)")

@@ -62,8 +62,11 @@ def named_columns(columns) -> list[tuple[str, Column]]:
             for c in columns]
 
 
-def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int = 16, progress: bool = True,
-          **pulse_options) -> list[dict]:
+CPU_BATCH, ACCELERATOR_BATCH = 1, 16   # measured: on CPU a batch runs 0.43x as fast as single pulses
+
+
+def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int | None = None,
+          progress: bool = True, **pulse_options) -> list[dict]:
     """Run every (column, amplitude, kind) pulse; returns the table rows.
 
     Args:
@@ -72,9 +75,14 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
       kinds: "P", "S", "compression".
       table: CSV path: rows are appended as batches finish; existing rows
         (same column, kind and amplitude) are not run again.
-      batch_size: pulses per batched program (memory grows with it).
+      batch_size: pulses per batched program (memory grows with it); default
+        1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
+        16 on accelerators.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
     """
+    if batch_size is None:
+        import jax
+        batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
     named = named_columns(columns)
     amplitudes = [float(a) for a in amplitudes]
     done = {}
@@ -88,7 +96,8 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     for name, column, kind, missing in todo:
         for start in range(0, len(missing), batch_size):
             batch = missing[start:start + batch_size]
-            rows = [result_row(name, res) for res in pulses(column, kind, batch, **pulse_options)]
+            results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
+            rows = [result_row(name, res) for res in results]
             for row in rows:
                 done[(name, kind, row["amplitude"])] = row
             if table is not None:

@@ -56,7 +56,8 @@ def test_sharding_over_two_cpu_devices_gives_the_same_table(chains, tmp_path):
     script = textwrap.dedent(f"""
         import jax, json, jaxwave as jw
         assert len(jax.local_devices()) == 2
-        rows = jw.sweep([{str(path)!r}], [3e-6, 1e-5, 3e-5], ["P"], progress=False, duration=1.5e-3)
+        rows = jw.sweep([{str(path)!r}], [3e-6, 1e-5, 3e-5], ["P"], progress=False, duration=1.5e-3,
+                        batch_size=16)
         print(json.dumps([r["wave_speed_fit"] for r in rows]))
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
