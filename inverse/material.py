@@ -170,7 +170,7 @@ class InversionResult:
                 "evaluations": self.evaluations, "converged": self.converged, "seconds": self.seconds}
 
 
-def _conditions(targets, material, bins, pulse_options):
+def _conditions(targets, material, pulse_options):
     """Group the targets by (column, kind): (program, amplitudes, targets) each."""
     groups = {}
     for t in targets:
@@ -233,7 +233,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         if name == "damping_coefficient" and initial.damping is None:
             raise ValueError("inverting the damping coefficient needs a damped initial material")
     start = time.perf_counter()
-    conditions = _conditions(targets, initial, bins, pulse_options)
+    conditions = _conditions(targets, initial, pulse_options)
 
     def residuals(z):
         material = dataclasses.replace(initial.astype(jnp.float64),
