@@ -3,10 +3,9 @@
 
 Each target is one (column, kind, amplitude) condition with a measured
 ``wave_speed`` (m/s) and/or ``arrival_times`` (n_bins,) s. The loss is the
-mean over conditions of the squared relative misfits,
-
-    L = mean_k (ln v_k - ln v*_k)^2   (speeds)
-      + mean_k mean_bins ((t_k - t*_k) / mean t*_k)^2   (arrival times),
+mean of r^2 over all residuals: one per speed target, r = ln v - ln v*, and
+n_bins per arrival-time target, r = (t - t*) / mean(t*), zero in a bin that
+either run did not reach,
 
 minimised with optax (L-BFGS by default) over unconstrained coordinates:
 ln theta for positive parameters, a logistic map onto the valid interval
