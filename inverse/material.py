@@ -39,8 +39,8 @@ from jaxwave.column import Column
 from jaxwave.differentiable import differentiable_pulse
 from jaxwave.drive import KINDS
 from jaxwave.material import Material
+from jaxwave.simulate import BATCH, shard_batch
 
-BATCH = "batch"
 ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "rho": "density", "mu": "friction",
            "damping": "damping_coefficient", "e": "damping_coefficient", "gamma_t": "tangential_damping"}
 PARAMETERS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient",
@@ -184,15 +184,6 @@ def _conditions(targets, material, pulse_options):
     return out
 
 
-def _sharded(values):
-    """``values`` padded to a multiple of the local devices and sharded along them."""
-    devices = jax.local_devices()
-    size = -(-len(values) // len(devices)) * len(devices)
-    padded = np.concatenate([values, np.repeat(values[-1:], size - len(values))])
-    mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
-    return jax.device_put(jnp.asarray(padded), jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH)))
-
-
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
                     steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
                     noise: float | None = None,
@@ -241,7 +232,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         for program, amplitudes, members in conditions:
             def one(a):
                 return program.arrival_times(material, amplitude=a, axis_name=BATCH)
-            times = jax.vmap(one, axis_name=BATCH)(_sharded(amplitudes))[:len(members)]
+            times = jax.vmap(one, axis_name=BATCH)(shard_batch(amplitudes))[:len(members)]
             for k, t in enumerate(members):
                 if t.wave_speed is not None:
                     v = program.speed_of(times[k], bins)

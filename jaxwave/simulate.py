@@ -315,13 +315,9 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
                        precision=precision) is not engine:
             raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
     material = material.astype(engine.dtype)
-    devices = jax.local_devices()
-    size = -(-len(scenes) // len(devices)) * len(devices)      # pad to a multiple of the devices
-    padded = scenes + [scenes[-1]] * (size - len(scenes))
-    members = [_particles(engine, s, bins) for s in padded]
-    mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
-    sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH))
-    particles = jax.device_put(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members), sharded)
+    members = [_particles(engine, s, bins) for s in scenes]
+    particles = shard_batch(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members))
+    size = particles.radius.shape[0]
 
     start = _time.perf_counter()
     reallocations = 0
@@ -369,6 +365,23 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
         mine = [jax.tree_util.tree_map(lambda x, k=k: x[k], r) for r in records]
         out.append(_result(engine, scene, member, mine, n_steps, wall / len(scenes), reallocations))
     return out
+
+
+def shard_batch(tree):
+    """A pytree of stacked members (leading axis), padded with copies of its
+    last member to a multiple of the local devices and sharded along them
+    (the ``BATCH`` axis)."""
+    devices = jax.local_devices()
+    n = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    extra = -(-n // len(devices)) * len(devices) - n
+
+    def pad(x):
+        x = jnp.asarray(x)
+        return jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)]) if extra else x
+
+    mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
+    return jax.device_put(jax.tree_util.tree_map(pad, tree),
+                          jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH)))
 
 
 def _batch_rows(engine: Engine, particles, at: State | None, overflowed: State | None, grains: bool,
