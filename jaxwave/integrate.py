@@ -178,8 +178,11 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                   n_bins: int, precision: str, skin: float | None, capacity_multiplier: float) -> Engine:
     dtype = DTYPES[precision]
     rigid = scene.rigid_member
-    order = np.argsort(rigid, kind="stable")
+    # Internal order: free grains, driven grains, rigid-body members. The
+    # anchored particles (every group) are then one contiguous tail.
+    order = np.argsort(np.where(rigid, 2, np.where(scene.group != 0, 1, 0)), kind="stable")
     n_grains = int(np.sum(~rigid))
+    n_free = int(np.sum(scene.group == 0))
     slab_ids = [g for g, s in enumerate(scene.groups, start=1) if isinstance(s, Slab)]
     body_ids = [g for g, s in enumerate(scene.groups, start=1) if s.rigid]
     terms = Terms(n_grains=n_grains, n_bodies=len(body_ids), wall=scene.wall,
@@ -200,8 +203,8 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         box = np.array([width, scene.height - lo, width])
     neighbor_fns = grain_neighbor_fns(displacement, box, cutoff, skin, capacity_multiplier)
 
-    group_j = jnp.asarray(group)
-    prescribed_j = jnp.asarray(prescribed)
+    tail_group = jnp.asarray(group[n_free:])
+    tail_prescribed = jnp.asarray(prescribed[n_free:])
     free = jnp.asarray((group == 0)[:, None])
     body_of_member = np.array([body_ids.index(g) for g in group[n_grains:]], dtype=np.int32)
     body_index = np.full(len(scene.groups) + 1, -1)
@@ -256,23 +259,32 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         return jnp.stack(f) if f else jnp.zeros((0, 3), dtype)
 
     def prescribed_at(p: Particles, t):
-        """(N, 3) bool: the axes prescribed at time t (drives end at their release)."""
+        """(N - n_free, 3) bool: the axes of the anchored tail (the particles
+        of every group) prescribed at time t (drives end at their release)."""
         held = jnp.stack([jnp.asarray(True)] + [t <= release for _, release in p.drives])
-        return prescribed_j & held[group_j][:, None]
+        return tail_prescribed & held[tail_group][:, None]
+
+    def on_tail(x, update):
+        """``x`` (N, ...) with its anchored tail replaced by ``update(tail)``."""
+        return jnp.concatenate([x[:n_free], update(x[n_free:])]) if n_free < len(order) else x
 
     def apply_anchors(p: Particles, position, velocity, offs, vels, t):
-        if not scene.groups:
-            return position, velocity
         now = prescribed_at(p, t)
-        anchored = wrap(p.reference + offs[group_j], width)
-        return jnp.where(now, anchored, position), jnp.where(now, vels[group_j], velocity)
+        anchored = wrap(p.reference[n_free:] + offs[tail_group], width)
+        return (on_tail(position, lambda x: jnp.where(now, anchored, x)),
+                on_tail(velocity, lambda v: jnp.where(now, vels[tail_group], v)))
+
+    def stop_spin(p: Particles, omega, t):
+        """Driven and rigid members do not rotate."""
+        held = prescribed_at(p, t).any(-1, keepdims=True)
+        return on_tail(omega, lambda w: jnp.where(held, 0.0, w))
 
     def forces(state_like, material, p: Particles, m, with_energy):
         position, velocity, omega, history, wall_history, body_history, nbr_idx, body_idx = state_like
         return contact_forces(material, dt, terms, position, velocity, omega, p.radius, m, nbr_idx,
                               history, wall_history, body_idx, body_history,
                               member_inverse_mass(m) if terms.n_bodies else None,
-                              displacement, with_energy)
+                              width, with_energy)
 
     def total_force(c: Contacts, velocity, m, t):
         """Contact + gravity + background damping on particles, and on bodies."""
@@ -319,9 +331,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         position = shift(state.position, v_half * dt)
         omega = None
         if terms.frictional:
-            omega = state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None]
-            spins = ~prescribed_at(p, t).any(-1, keepdims=True)   # driven and rigid members do not rotate
-            omega = jnp.where(spins, omega, 0.0)
+            omega = stop_spin(p, state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None], t)
         mb = body_masses(m) if terms.n_bodies else None
         body_v_half = state.body_velocity + slab_mask * (0.5 * dt) * state.body_force / (
             mb[:, None] if terms.n_bodies else 1.0)
@@ -355,8 +365,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         position, velocity = apply_anchors(p, position, velocity, offs, vels, t)
         torque = None
         if terms.frictional:
-            omega = omega + (0.5 * dt) * c.torque / inertia[:, None]
-            omega = jnp.where(spins, omega, 0.0)
+            omega = stop_spin(p, omega + (0.5 * dt) * c.torque / inertia[:, None], t)
             torque = c.torque
 
         # A NaN anywhere reaches y within a step (forces couple the axes); a
@@ -428,7 +437,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         position, velocity = apply_anchors(p, position, velocity, offs, vels, jnp.zeros((), dtype))
         omega = history = wall_history = body_history = None
         if terms.frictional:
-            omega = jnp.where(prescribed_at(p, 0.0).any(-1, keepdims=True), 0.0, p.angular_velocity)
+            omega = stop_spin(p, p.angular_velocity, jnp.zeros((), dtype))
             history = jnp.zeros((n_grains, neighbors.idx.shape[1], 3), dtype)
             wall_history = jnp.zeros((n_grains, 3), dtype)
             if terms.n_bodies:

@@ -36,9 +36,20 @@ def column_space(lateral_width: float | None):
     return displacement, shift
 
 
+def minimum_image(d, lateral_width: float | None):
+    """A difference ``d`` (m) along a periodic axis of width L, folded into
+    [-L/2, L/2]; unchanged if L is None."""
+    if lateral_width is None:
+        return d
+    return d - lateral_width * jnp.round(d * (1.0 / lateral_width))
+
+
 def wrap(position, lateral_width: float | None):
     """Positions with x and z wrapped into [0, L); unchanged if L is None."""
     if lateral_width is None:
         return position
-    wrapped = jnp.mod(position, lateral_width)
-    return position.at[..., LATERAL_AXES].set(wrapped[..., LATERAL_AXES])
+    periodic = jnp.asarray([axis in LATERAL_AXES for axis in range(3)])
+    # floor, not jnp.mod (a scalar fmod call per element on CPU), and a
+    # select, not ``.at[..., axes].set`` (a gather and a scatter).
+    wrapped = position - lateral_width * jnp.floor(position * (1.0 / lateral_width))
+    return jnp.where(periodic, wrapped, position)
