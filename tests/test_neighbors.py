@@ -1,0 +1,62 @@
+"""Neighbour rows and the kernel's reduction, against independent computations."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxwave.forces import row_sums
+from jaxwave.neighbors import allocate_grain_rows, grain_neighbor_fns
+from jaxwave.packing import random_packing
+from jaxwave.space import column_space
+
+WIDTH = 0.15
+
+
+def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
+    position, radius = random_packing(300, lateral_width=WIDTH, seed=3)
+    skin = 0.003
+    displacement, _ = column_space(WIDTH)
+    box = np.array([WIDTH, position[:, 1].max() + 0.05, WIDTH])
+    fns = grain_neighbor_fns(displacement, box, 2 * radius.max() + skin, skin, 1.25)
+    rows = allocate_grain_rows(fns, jnp.asarray(position), jnp.asarray(radius), skin, displacement)
+    idx, candidates = np.asarray(rows.idx), np.asarray(rows.neighbors.idx)
+    n = len(radius)
+    # Brute force with the minimum image in numpy.
+    d = position[:, None, :] - position[None, :, :]
+    d[..., [0, 2]] -= WIDTH * np.round(d[..., [0, 2]] / WIDTH)
+    near = np.linalg.norm(d, axis=-1) < radius[:, None] + radius[None, :] + skin
+    np.fill_diagonal(near, False)
+    assert not bool(rows.did_overflow)
+    for i in range(n):
+        row = idx[i][idx[i] < n]
+        assert set(row) == set(np.flatnonzero(near[i])), i
+        assert np.all(idx[i][len(row):] == n)          # padding only at the end
+        order = [list(candidates[i]).index(j) for j in row]
+        assert order == sorted(order)                  # jax-md's order kept
+
+
+def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
+    rng = np.random.default_rng(0)
+    a, b = (jnp.asarray(rng.normal(size=(7, 5))) for _ in range(2))
+
+    def f(a, b):
+        s = jnp.sin(a) * b
+        return row_sums((s * a, s + b))
+
+    def reference(a, b):
+        s = jnp.sin(a) * b
+        return jnp.sum(s * a, 1), jnp.sum(s + b, 1)
+
+    for got, want in zip(jax.jit(f)(a, b), reference(a, b)):
+        np.testing.assert_allclose(got, want, rtol=1e-14)
+    batched = jax.vmap(f)(jnp.stack([a, 2 * a]), jnp.stack([b, b]))
+    np.testing.assert_allclose(batched[0][1], reference(2 * a, b)[0], rtol=1e-14)
+    tangent = jnp.asarray(rng.normal(size=a.shape))
+    _, jvp_got = jax.jvp(lambda a: f(a, b), (a,), (tangent,))
+    _, jvp_want = jax.jvp(lambda a: reference(a, b), (a,), (tangent,))
+    for got, want in zip(jvp_got, jvp_want):
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+    weights = jnp.arange(7.0)
+    grad_got = jax.grad(lambda a: weights @ f(a, b)[0] + jnp.sum(f(a, b)[1] ** 2))(a)
+    grad_want = jax.grad(lambda a: weights @ reference(a, b)[0] + jnp.sum(reference(a, b)[1] ** 2))(a)
+    np.testing.assert_allclose(grad_got, grad_want, rtol=1e-12)
