@@ -27,9 +27,9 @@ import warnings
 
 import numpy as np
 
-from .column import Column
+from .column import Column, _hertz_overlap
 from .drive import PERIOD, pulse_scene, validate_drive
-from .material import Material, hertz_collision_time
+from .material import Material, effective_modulus, hertz_collision_time
 from .observe import Bins, BinSpec, bin_index
 from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
@@ -180,8 +180,6 @@ def check_precision(column: Column, precision: str, material: Material | None = 
     ``F32_RESOLUTION`` units of f32 rounding at the bed's height."""
     if precision != "f32":
         return
-    from .column import _hertz_overlap
-    from .material import effective_modulus
     material = column.material if material is None else material
     r = float(np.mean(column.radius[column.group == 0]))
     overlap = _hertz_overlap(column.confining_pressure * (2 * r) ** 2, r / 2, float(effective_modulus(material)))

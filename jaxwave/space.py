@@ -8,8 +8,10 @@ neighbour search) and whole (N, K, 3) neighbour rows (in the force kernel).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 LATERAL_AXES = (0, 2)
+PERIODIC = np.array([axis in LATERAL_AXES for axis in range(3)])   # over (x, y, z)
 
 
 def column_space(lateral_width: float | None):
@@ -27,8 +29,7 @@ def column_space(lateral_width: float | None):
 
     def displacement(ra, rb, **unused):  # jax-md passes keyword arguments
         dr = ra - rb
-        periodic = jnp.asarray([1.0, 0.0, 1.0], dr.dtype)
-        return dr - periodic * lateral_width * jnp.round(dr / lateral_width)
+        return jnp.where(PERIODIC, minimum_image(dr, lateral_width), dr)
 
     def shift(r, dr, **unused):
         return wrap(r + dr, lateral_width)
@@ -48,8 +49,7 @@ def wrap(position, lateral_width: float | None):
     """Positions with x and z wrapped into [0, L); unchanged if L is None."""
     if lateral_width is None:
         return position
-    periodic = jnp.asarray([axis in LATERAL_AXES for axis in range(3)])
     # floor, not jnp.mod (a scalar fmod call per element on CPU), and a
     # select, not ``.at[..., axes].set`` (a gather and a scatter).
     wrapped = position - lateral_width * jnp.floor(position * (1.0 / lateral_width))
-    return jnp.where(periodic, wrapped, position)
+    return jnp.where(PERIODIC, wrapped, position)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import jax
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -81,7 +82,6 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
     """
     if batch_size is None:
-        import jax
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
     named = named_columns(columns)
     amplitudes = [float(a) for a in amplitudes]
