@@ -131,10 +131,10 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
                 raise PreparationInterrupted(f"stopped after max_segments at stage {state['stage']} "
                                              f"segment {state['segment']}; checkpoint {checkpoint}")
             budget[0] -= 1
-        # Rows sized from the segment's own start (reuse_rows=False): a resumed
+        # Rows sized from the segment's own start (run's default): a resumed
         # preparation repeats the uninterrupted one's arithmetic exactly.
         res = run(scene, mat, dt, n_steps, record_every=n_steps // 20, impact_speed=impact_speed,
-                  reuse_rows=False, progress=False)
+                  progress=False)
         state.update(position=res.scene.position, velocity=res.scene.velocity, segment=int(state["segment"]) + 1,
                      steps=int(state["steps"]) + n_steps)
         bar.update(1)

@@ -1,17 +1,19 @@
-"""``run``: a scene through time, in jitted ``lax.scan`` chunks driven from the host.
+"""``run`` and ``run_batch``: a scene (or a batch of scenes) through time.
 
-After each chunk the host checks the neighbour rows: on overflow it
-reallocates them (larger) and re-runs that chunk from its start, so no
-returned number was computed on an overflowed list. A NaN, or a grain that
-left the domain (below the wall, above ``scene.height``), raises
-:class:`SimulationError` naming the step and the grain.
+Both run the engine's jitted ``lax.scan`` chunks through the one host loop
+of :mod:`jaxwave.driver`: on a neighbour-row overflow the rows grow and
+the chunk runs again from its start, so no returned number was computed on
+an overflowed list. A NaN, or a grain that left the domain (below the
+wall, above ``scene.height``), raises :class:`SimulationError` naming the
+step and the grain. A run's results depend only on its arguments: its
+rows are sized from its own start, or from the ``rows`` it is given
+(``RunResult.rows`` of another run), never from what ran before.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import time as _time
 
 import jax
@@ -19,12 +21,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from .integrate import (DTYPES, ERROR_NAN, Engine, State, allocate_body_rows, allocate_neighbors,
-                        make_engine)
+from .driver import chunk_plan, drive
+from .integrate import BATCH, DTYPES, Engine, make_engine
 from .material import Material, hertz_collision_time
-from .neighbors import neighbor_path, rebuild_body_pairs, rebuild_grain_rows, remap_history
+from .neighbors import neighbor_path
 from .observe import Bins, BinSpec
+from .rows import grow, grow_batch, start_batch_rows, start_rows
 from .scene import Scene
+from .verlet import ERROR_NAN, State
 
 # dt must resolve a collision: at least this many steps per Hertz contact.
 STEPS_PER_COLLISION = 10
@@ -86,6 +90,13 @@ class RunResult:
     def particle_steps_per_second(self) -> float:
         return self.scene.n_particles * self.n_steps / self.wall_seconds
 
+    @property
+    def rows(self) -> tuple:
+        """The neighbour rows the run ended with, ``(grain rows, body rows or
+        None)``: pass them as ``run(..., rows=)`` to start another run of the
+        same structure with their shapes."""
+        return self.state.neighbors, self.state.body_pairs
+
 
 def check_timestep(scene: Scene, material: Material, dt: float, impact_speed: float | None = None):
     """Refuse ``dt`` above t_c / 10 (eq. 1) for the smallest free grain.
@@ -127,57 +138,34 @@ def diagnose(result: RunResult, material: Material, dt: float, diameter: float, 
     return out
 
 
-def _chunk_plan(n_records: int, records_per_chunk: int):
-    sizes = [records_per_chunk] * (n_records // records_per_chunk)
-    if n_records % records_per_chunk:
-        sizes.append(n_records % records_per_chunk)
-    return sizes
-
-
-def _overflowed(state: State) -> tuple[bool, bool]:
-    """Did the grain rows / body rows overflow (in any member of a batch)?"""
-    grains = bool(np.any(np.asarray(state.neighbors.did_overflow)))
-    bodies = bool(np.any(np.asarray(state.body_pairs.overflow))) if state.body_pairs is not None else False
-    return grains, bodies
-
-
 def _particles(engine: Engine, scene: Scene, bins: BinSpec | None):
     return engine.particles(scene) if bins is None else engine.particles(scene, bins.members,
                                                                           bins.height / bins.n_bins)
 
 
-def _grow(engine: Engine, state: State, overflowed: State, radius, grains: bool, bodies: bool) -> State:
-    """``state`` with larger neighbour rows (history carried over): sized for
-    the denser of ``state`` and ``overflowed`` (where the chunk from ``state``
-    ran out of room), and at least half as wide again as before, so repeated
-    overflows always grow the rows and the jax-md cell capacity."""
-    changes = {}
-    if grains:
-        old = state.neighbors
-        n = engine.terms.n_grains
-        width = old.idx.shape[1] + max(4, old.idx.shape[1] // 2)
-        where = overflowed.position if bool(np.all(np.isfinite(np.asarray(overflowed.position)))) else state.position
-        template = allocate_neighbors(engine, where, radius, capacity=width, extra=width)
-        nbrs = rebuild_grain_rows(template, state.position[:n], radius[:n], engine.skin, engine.displacement)
-        if bool(nbrs.did_overflow):       # denser at the start than where it overflowed
-            nbrs = allocate_neighbors(engine, state.position, radius, capacity=width, extra=width)
-        changes["neighbors"] = nbrs
-        if state.history is not None:
-            changes["history"] = remap_history(old.idx, nbrs.idx, state.history, engine.terms.n_grains)
-    if bodies:
-        old = state.body_pairs
-        pairs = allocate_body_rows(engine, state.position, pool=2 * old.pool, width=2 * old.idx.shape[1])
-        changes["body_pairs"] = pairs
-        if state.body_history is not None:
-            changes["body_history"] = remap_history(old.idx, pairs.idx, state.body_history,
-                                                    engine.terms.n_grains)
-    return dataclasses.replace(state, **changes)
+def _check_run_arguments(precision, n_steps, record_every, skin):
+    if precision not in DTYPES:
+        raise ValueError(f"precision must be one of {tuple(DTYPES)}, got {precision!r}")
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
+        raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
+    if not isinstance(record_every, (int, np.integer)) or record_every < 1:
+        raise ValueError(f"record_every must be a positive integer, got {record_every!r}")
+    if n_steps % record_every:
+        raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
+    if skin is not None and not skin > 0:
+        raise ValueError(f"skin must be > 0 m, got {skin}")
+
+
+def _progress_bar(n_steps: int, particle_steps: float, progress: bool | None):
+    """A progress bar over the steps (default: runs over 1e8 particle-steps)."""
+    return tqdm(total=n_steps, unit="step", disable=not (particle_steps > 1e8 if progress is None else progress),
+                leave=False)
 
 
 def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
         trajectory: bool = False, precision: str = "f64", skin: float | None = None,
         neighbor_capacity: int | None = None, chunk_steps: int = 2000,
-        impact_speed: float | None = None, bins: BinSpec | None = None, reuse_rows: bool = True,
+        impact_speed: float | None = None, bins: BinSpec | None = None, rows: tuple | None = None,
         progress: bool | None = None) -> RunResult:
     """Integrate ``scene`` for ``n_steps`` steps of ``dt`` (s).
 
@@ -191,77 +179,35 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
       chunk_steps: steps per jitted chunk (between host checks).
       impact_speed: for the timestep check, m/s (see :func:`check_timestep`).
       bins: record per-bin observables (:mod:`jaxwave.observe`) at every record.
-      reuse_rows: start from the neighbour-row shapes of the engine's last
-        good run (no recompiling). False sizes them from this scene alone, so
-        the result depends on nothing but the arguments, bit for bit (row
-        widths change the order of the force sums).
+      rows: start with the shapes of these neighbour rows (``RunResult.rows``
+        of a run of the same structure: nothing recompiles); default: rows
+        sized from this scene's start. Row widths change the order of the
+        force sums, so results are the same bit for bit for the same
+        ``rows`` (or none), whatever ran before.
       progress: a progress bar over the chunks (default: runs over 1e8
         particle-steps).
     """
-    if precision not in DTYPES:
-        raise ValueError(f"precision must be one of {tuple(DTYPES)}, got {precision!r}")
-    if not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
-        raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
-    if not isinstance(record_every, (int, np.integer)) or record_every < 1:
-        raise ValueError(f"record_every must be a positive integer, got {record_every!r}")
-    if n_steps % record_every:
-        raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
-    if skin is not None and not skin > 0:
-        raise ValueError(f"skin must be > 0 m, got {skin}")
+    _check_run_arguments(precision, n_steps, record_every, skin)
+    if rows is not None and neighbor_capacity is not None:
+        raise ValueError("give rows or neighbor_capacity, not both")
     check_timestep(scene, material, dt, impact_speed)
 
     engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
                          n_bins=0 if bins is None else bins.n_bins, precision=precision, skin=skin)
     material = material.astype(engine.dtype)
-    particles = _particles(engine, scene, bins)
+    p = _particles(engine, scene, bins)
     start = _time.perf_counter()
-    nbrs = allocate_neighbors(engine, particles.reference, particles.radius, capacity=neighbor_capacity,
-                              fresh=not reuse_rows)
-    pairs = allocate_body_rows(engine, particles.reference, fresh=not reuse_rows)
-    reallocations = 0
-    while True:
-        state, first = engine.init(material, particles, nbrs, pairs)
-        grains, bodies = _overflowed(state)
-        if not (grains or bodies):
-            break
-        reallocations += 1
-        state = _grow(engine, state, state, particles.radius, grains, bodies)
-        nbrs, pairs = state.neighbors, state.body_pairs
-
-    records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[None], first)]
-    if progress is None:
-        progress = scene.n_particles * n_steps > 1e8
-    bar = tqdm(total=n_steps, unit="step", disable=not progress, leave=False)
-    for n_records in _chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)):
-        while True:
-            new_state, rec = engine.chunk(state, material, particles, n_records=n_records)
-            grains, bodies = _overflowed(new_state)
-            if not (grains or bodies):
-                break
-            reallocations += 1
-            state = _grow(engine, state, new_state, particles.radius, grains, bodies)
-        state = new_state
-        _raise_on_error(state, engine, scene)
-        records.append(jax.tree_util.tree_map(np.asarray, rec))
-        bar.update(n_records * record_every)
-    bar.close()
-    jax.block_until_ready(state.position)
+    with _progress_bar(n_steps, scene.n_particles * n_steps, progress) as bar:
+        out = drive(lambda grains, bodies: engine.init(material, p, grains, bodies),
+                    lambda state, n: engine.chunk(state, material, p, n_records=n),
+                    lambda state, bad, grains, bodies: grow(engine.rows, state, bad, p.radius, grains, bodies),
+                    lambda state: _raise_on_error(state, engine, scene),
+                    start_rows(engine.rows, p.reference, p.radius, rows, neighbor_capacity),
+                    chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)),
+                    lambda n: bar.update(n * record_every))
     wall = _time.perf_counter() - start
-    _keep_rows(engine, state, particles)
-    return _result(engine, scene, state, records, n_steps, wall, reallocations)
-
-
-def _keep_rows(engine: Engine, state: State, particles):
-    """Keep a good run's rows as the shapes of the engine's next runs. The
-    first time, also compile their rebuild here, so that no later run of
-    the engine compiles anything (it cost the second run 1.2 s)."""
-    first = "grains" not in engine.rows
-    engine.rows["grains"] = state.neighbors
-    if state.body_pairs is not None:
-        engine.rows["bodies"] = state.body_pairs
-    if first:
-        jax.block_until_ready((allocate_neighbors(engine, state.position, particles.radius),
-                               allocate_body_rows(engine, state.position)))
+    records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[None], out.first)] + out.records
+    return _result(engine, scene, out.state, records, n_steps, wall, out.reallocations)
 
 
 def _raise_on_error(state: State, engine: Engine, scene: Scene):
@@ -299,7 +245,18 @@ def _result(engine: Engine, scene: Scene, state: State, records, n_steps, wall, 
                      rec.max_strain)
 
 
-BATCH = "batch"   # the vmap axis of a batched run
+def _batch_engine(scenes, material: Material, dt: float, record_every: int, n_bins: int, precision: str):
+    """The one engine of a batch's scenes (a ValueError if they differ in structure)."""
+    engine = make_engine(scenes[0], material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
+    for scene in scenes[1:]:
+        if make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins,
+                       precision=precision) is not engine:
+            raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
+    return engine
+
+
+def _member(tree, k: int):
+    return jax.tree_util.tree_map(lambda x: x[k], tree)
 
 
 def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
@@ -313,69 +270,31 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     scenes = list(scenes)
     if not scenes:
         raise ValueError("scenes must hold at least one scene")
-    if precision not in DTYPES:
-        raise ValueError(f"precision must be one of {tuple(DTYPES)}, got {precision!r}")
-    if n_steps < 0 or n_steps % record_every:
-        raise ValueError(f"n_steps ({n_steps}) must be a non-negative multiple of record_every ({record_every})")
+    _check_run_arguments(precision, n_steps, record_every, None)
     for scene in scenes:
         check_timestep(scene, material, dt, impact_speed)
-    n_bins = 0 if bins is None else bins.n_bins
-    engine = make_engine(scenes[0], material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
-    for scene in scenes[1:]:
-        if make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins,
-                       precision=precision) is not engine:
-            raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
+    engine = _batch_engine(scenes, material, dt, record_every, 0 if bins is None else bins.n_bins, precision)
     material = material.astype(engine.dtype)
     members = [_particles(engine, s, bins) for s in scenes]
-    particles = shard_batch(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members))
-    size = particles.radius.shape[0]
+    p = shard_batch(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members))
+
+    def check(state):
+        for k, scene in enumerate(scenes):
+            _raise_on_error(_member(state, k), engine, scene)
 
     start = _time.perf_counter()
-    reallocations = 0
-    nbrs, pairs = _batch_rows(engine, particles, None, None, True, True)
-    compiled = engine.rows.setdefault("batch", {})   # batched programs, compiled once per engine
-    if "init" not in compiled:
-        compiled["init"] = jax.jit(jax.vmap(engine.init, in_axes=(None, 0, 0, 0 if pairs is not None else None)))
-    init = compiled["init"]
-    while True:
-        state, first = init(material, particles, nbrs, pairs)
-        grains, bodies = _overflowed(state)
-        if not (grains or bodies):
-            break
-        reallocations += 1
-        state = _batch_rows(engine, particles, state, state, grains, bodies)
-        nbrs, pairs = state.neighbors, state.body_pairs
-
-    records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[:, None], first)]
-    if progress is None:
-        progress = size * scenes[0].n_particles * n_steps > 1e8
-    bar = tqdm(total=n_steps, unit="step", disable=not progress, leave=False)
-    for n_records in _chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)):
-        if n_records not in compiled:
-            compiled[n_records] = jax.jit(jax.vmap(
-                functools.partial(engine.chunk, n_records=n_records, axis_name=BATCH),
-                in_axes=(0, None, 0), axis_name=BATCH))
-        while True:
-            new_state, rec = compiled[n_records](state, material, particles)
-            grains, bodies = _overflowed(new_state)
-            if not (grains or bodies):
-                break
-            reallocations += 1
-            state = _batch_rows(engine, particles, state, new_state, grains, bodies)
-        state = new_state
-        for k, scene in enumerate(scenes):
-            _raise_on_error(jax.tree_util.tree_map(lambda x, k=k: x[k], state), engine, scene)
-        records.append(jax.tree_util.tree_map(lambda x: np.asarray(x), rec))
-        bar.update(n_records * record_every)
-    bar.close()
-    jax.block_until_ready(state.position)
+    with _progress_bar(n_steps, p.radius.shape[0] * scenes[0].n_particles * n_steps, progress) as bar:
+        out = drive(lambda grains, bodies: engine.batch_init(material, p, grains, bodies),
+                    lambda state, n: engine.batch_chunk(state, material, p, n_records=n),
+                    lambda state, bad, grains, bodies: grow_batch(engine.rows, state, bad, p.radius, grains,
+                                                                  bodies),
+                    check, start_batch_rows(engine.rows, p.reference, p.radius),
+                    chunk_plan(n_steps // record_every, max(1, chunk_steps // record_every)),
+                    lambda n: bar.update(n * record_every))
     wall = _time.perf_counter() - start
-    out = []
-    for k, scene in enumerate(scenes):
-        member = jax.tree_util.tree_map(lambda x, k=k: x[k], state)
-        mine = [jax.tree_util.tree_map(lambda x, k=k: x[k], r) for r in records]
-        out.append(_result(engine, scene, member, mine, n_steps, wall / len(scenes), reallocations))
-    return out
+    records = [jax.tree_util.tree_map(lambda x: np.asarray(x)[:, None], out.first)] + out.records
+    return [_result(engine, scene, _member(out.state, k), [_member(r, k) for r in records], n_steps,
+                    wall / len(scenes), out.reallocations) for k, scene in enumerate(scenes)]
 
 
 def shard_batch(tree):
@@ -393,53 +312,3 @@ def shard_batch(tree):
     mesh = jax.sharding.Mesh(np.array(devices), (BATCH,))
     return jax.device_put(jax.tree_util.tree_map(pad, tree),
                           jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH)))
-
-
-def _batch_rows(engine: Engine, particles, at: State | None, overflowed: State | None, grains: bool,
-                bodies: bool) -> State | tuple:
-    """Batched neighbour rows with shapes shared by all members. Without
-    ``at``: fresh rows at the start positions, sized from member 0; returns
-    ``(rows, body_rows)``. With ``at`` (a batched state whose chunk
-    ``overflowed``): ``at`` with the overflowing rows regrown (sized from the
-    first member that overflowed, half as wide again) and rebuilt at each
-    member's positions, contact history carried over."""
-    n = engine.terms.n_grains
-    position = particles.reference if at is None else at.position
-    first = 0
-    if overflowed is not None:
-        flags = np.asarray(overflowed.neighbors.did_overflow) if grains else np.zeros(1, bool)
-        first = int(np.argmax(flags)) if flags.any() else 0
-
-    def member(tree, k=first):
-        return jax.tree_util.tree_map(lambda x: x[k], tree)
-
-    nbrs = None if at is None else at.neighbors
-    if at is None or grains:
-        if at is None:
-            template = allocate_neighbors(engine, position[0], particles.radius[0], fresh=True)
-        else:
-            width = at.neighbors.idx.shape[-1]
-            width += max(4, width // 2)
-            where = np.asarray(overflowed.position[first])
-            where = where if np.all(np.isfinite(where)) else np.asarray(position[first])
-            template = allocate_neighbors(engine, where, particles.radius[first], capacity=width, extra=width)
-        nbrs = jax.jit(jax.vmap(lambda x, r: rebuild_grain_rows(template, x[:n], r[:n], engine.skin,
-                                                                engine.displacement)))(position, particles.radius)
-    pairs = None if at is None else at.body_pairs
-    if engine.terms.n_bodies and (at is None or bodies):
-        if at is None:
-            template = allocate_body_rows(engine, position[0], fresh=True)
-        else:
-            old = member(at.body_pairs)
-            template = allocate_body_rows(engine, position[first], pool=2 * old.pool, width=2 * old.idx.shape[1])
-        pairs = jax.jit(jax.vmap(lambda x: rebuild_body_pairs(template, engine.displacement, x[:n], x[n:],
-                                                              engine.body_reach)))(position)
-    if at is None:
-        return nbrs, pairs
-    changes = {"neighbors": nbrs, "body_pairs": pairs}
-    remap = jax.vmap(lambda old, new, h: remap_history(old, new, h, n))
-    if grains and at.history is not None:
-        changes["history"] = remap(at.neighbors.idx, nbrs.idx, at.history)
-    if bodies and at.body_history is not None:
-        changes["body_history"] = remap(at.body_pairs.idx, pairs.idx, at.body_history)
-    return dataclasses.replace(at, **changes)

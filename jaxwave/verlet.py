@@ -1,0 +1,152 @@
+"""Velocity Verlet (as LAMMPS ``nve/sphere``) as a pair of pure functions.
+
+:func:`verlet` composes a force function (:mod:`jaxwave.loads`), the
+group drives (:mod:`jaxwave.anchors`), the neighbour rows
+(:mod:`jaxwave.rows`) and, optionally, a velocity steering (FIRE,
+:mod:`jaxwave.fire`) into ``init_fn, step_fn`` in the manner of
+``jax_md.simulate.nve``. One step, with F(t) known from the previous step:
+
+    v(t + dt/2) = v(t) + dt/2 F(t)/m;  x(t + dt) = x(t) + dt v(t + dt/2)
+    drives and bodies set their members; the neighbour rows update
+    F(t + dt) from x(t + dt) and v(t + dt/2) (dashpots, friction)
+    v(t + dt) = v(t + dt/2) + dt/2 F(t + dt)/m
+
+A NaN, or a grain that leaves the domain, is recorded in ``State.error``
+(the first one: step, particle, kind) for the host to report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from .anchors import Drives
+from .fire import Fire
+from .layout import Layout, Particles, body_masses
+from .loads import ContactInputs
+from .neighbors import BodyPairs, GrainRows
+from .rows import RowSpec, update_rows
+from .space import column_space
+
+ERROR_NAN, ERROR_ESCAPED = 1, 2   # State.error kinds (0: none)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Everything that evolves, in the engine's internal particle order.
+
+    position, velocity, force: (N, 3) m, m/s, N. angular_velocity, torque:
+    (N, 3) rad/s, N m (None without friction). history: (n_grains, K, 3) and
+    wall_history (n_grains, 3), body_history (M, K_b, 3): Mindlin
+    displacements, m (None without friction). body_offset, body_velocity:
+    (B, 3) displacement of each rigid body from its start and its velocity;
+    body_force: (B, 3) total force on each body, N. fire: (2,) FIRE state
+    (None without minimisation). step: steps taken. error: (3,) int32
+    ``[first bad step or -1, particle, kind]``.
+    """
+
+    position: jax.Array
+    velocity: jax.Array
+    force: jax.Array
+    angular_velocity: jax.Array | None
+    torque: jax.Array | None
+    history: jax.Array | None
+    wall_history: jax.Array | None
+    body_history: jax.Array | None
+    body_offset: jax.Array
+    body_velocity: jax.Array
+    body_force: jax.Array
+    neighbors: GrainRows
+    body_pairs: BodyPairs | None
+    fire: jax.Array | None
+    step: jax.Array
+    error: jax.Array
+
+
+def domain_error(layout: Layout, error, position, step):
+    """``error`` with the first NaN or escaped grain of ``position`` at
+    ``step`` recorded, if none was before. A NaN anywhere reaches y within a
+    step (forces couple the axes); a comparison with NaN is False, so one
+    test catches both faults."""
+    y = position[:, 1]
+    bad = ~((y <= layout.height) & ((y >= 0) if layout.terms.wall else True))
+    first = jnp.argmax(bad)
+    kind = jnp.where(jnp.isnan(y[first]), ERROR_NAN, ERROR_ESCAPED)
+    new_error = jnp.stack([step, first, kind])
+    return jnp.where((error[0] < 0) & jnp.any(bad), new_error.astype(jnp.int32), error)
+
+
+def verlet(layout: Layout, forces, drives: Drives, rows: RowSpec, dt: float, steer: Fire | None = None):
+    """``init_fn(material, p, m, grain_rows, body_rows) -> (State, Contacts)``
+    at t = 0, and ``step_fn(state, material, p, m, with_energy, axis_name=None)
+    -> (State, Contacts)``; ``m``: (N,) kg, ``axis_name``: the vmap axis of a
+    batch (its members rebuild their rows together)."""
+    dtype, terms = layout.dtype, layout.terms
+    _, shift = column_space(layout.lateral_width)
+    slab_mask = drives.slab_mask
+
+    def body_kick(body_velocity, body_force, mb):
+        return body_velocity + slab_mask * (0.5 * dt) * body_force / (mb[:, None] if terms.n_bodies else 1.0)
+
+    def init_fn(material, p: Particles, m, grain_rows, body_rows):
+        zero = jnp.zeros((), dtype)
+        body_offset = jnp.zeros((terms.n_bodies, 3), dtype)
+        body_velocity = drives.start_velocity(p.velocity)
+        position, velocity = drives.place(p, p.reference, p.velocity, body_offset, body_velocity, zero)
+        omega = history = wall_history = body_history = None
+        if terms.frictional:
+            omega = drives.hold_spin(p, p.angular_velocity, zero)
+            history = jnp.zeros((terms.n_grains, grain_rows.idx.shape[1], 3), dtype)
+            wall_history = jnp.zeros((terms.n_grains, 3), dtype)
+            if terms.n_bodies:
+                body_history = jnp.zeros(body_rows.idx.shape + (3,), dtype)
+        c, f, body_f = forces(material, p, m, ContactInputs(
+            position, velocity, omega, history, wall_history, body_history, grain_rows.idx,
+            body_rows.idx if terms.n_bodies else None), True)
+        # Contacts start with no tangential history: do not keep the increment.
+        c = c._replace(history=history, wall_history=wall_history, body_history=body_history)
+        state = State(position, velocity, f, omega, c.torque, history, wall_history, body_history, body_offset,
+                      body_velocity, body_f + drives.body_load(zero), grain_rows, body_rows,
+                      None if steer is None else steer.init(), jnp.zeros((), jnp.int32),
+                      jnp.asarray([-1, 0, 0], jnp.int32))
+        return state, c
+
+    def step_fn(state: State, material, p: Particles, m, with_energy: bool, axis_name=None):
+        t = (state.step + 1).astype(dtype) * dt
+        inertia = 0.4 * m * p.radius**2
+        mb = body_masses(layout, m) if terms.n_bodies else None
+        v_half = state.velocity + (0.5 * dt) * state.force / m[:, None]
+        position = shift(state.position, v_half * dt)
+        omega = None
+        if terms.frictional:
+            omega = drives.hold_spin(p, state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None], t)
+        body_v_half = body_kick(state.body_velocity, state.body_force, mb)
+        body_offset = state.body_offset + slab_mask * body_v_half * dt
+        position, v_half = drives.place(p, position, v_half, body_offset, body_v_half, t)
+
+        grain_rows, body_rows, history, body_history = update_rows(
+            rows, state.neighbors, state.body_pairs, state.history, state.body_history, position, p.radius,
+            axis_name)
+        c, f, body_f = forces(material, p, m, ContactInputs(
+            position, v_half, omega, history, state.wall_history, body_history, grain_rows.idx,
+            body_rows.idx if terms.n_bodies else None), with_energy)
+        body_f = body_f + drives.body_load(t)
+        velocity = v_half + (0.5 * dt) * f / m[:, None]
+        body_velocity = body_kick(body_v_half, body_f, mb)
+        fire = None
+        if steer is not None:
+            velocity, body_velocity, fire = steer.steer(state.fire, velocity, f, body_velocity, body_f, m, mb)
+        position, velocity = drives.place(p, position, velocity, body_offset, body_velocity, t)
+        torque = None
+        if terms.frictional:
+            omega = drives.hold_spin(p, omega + (0.5 * dt) * c.torque / inertia[:, None], t)
+            torque = c.torque
+        new = State(position, velocity, f, omega, torque, c.history, c.wall_history, c.body_history, body_offset,
+                    body_velocity, body_f, grain_rows, body_rows, fire, state.step + 1,
+                    domain_error(layout, state.error, position, state.step + 1))
+        return new, c
+
+    return init_fn, step_fn
