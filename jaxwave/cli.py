@@ -124,7 +124,7 @@ def _invert(args):
 
 
 def _fit(args):
-    from inverse.powerlaw import fit_table
+    from .powerlaw import fit_table
     result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
                        shared_exponent=args.shared)
     text = json.dumps(result, indent=2)

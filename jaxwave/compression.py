@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .column import Column
+from .powerlaw import fit_power_law
 
 SPEEDS = (0.1, 1.0, 10.0)        # m/s: the paper's piston speeds
 SANCHEZ_EXPONENT = 1.0 / 6.0
@@ -101,9 +102,7 @@ def compression_study(columns, speeds=SPEEDS, *, table=None, progress: bool = Tr
 
 def fit_trends(rows):
     """(C of :func:`fit_sanchez_prefactor`, the free power law
-    :func:`inverse.fit_power_law` of v_w against P_c + P_ind) of a study's rows."""
-    from inverse.powerlaw import fit_power_law
-
+    :func:`jaxwave.powerlaw.fit_power_law` of v_w against P_c + P_ind) of a study's rows."""
     p, ind, v = (np.array([np.nan if r[k] is None else r[k] for r in rows], float)
                  for k in ("confining_pressure", "induced_pressure", "wave_speed_fit"))
     return fit_sanchez_prefactor(p, ind, v), fit_power_law(p + ind, v)
@@ -117,7 +116,9 @@ def report(rows, out) -> dict:
     from .plot import plot_compression
 
     prefactor, free = fit_trends(rows)
-    plot_compression(rows, prefactor, Path(out) / "fig2-compression.png", free_fit=free)
+    density = float(np.mean([r["bulk_density"] for r in rows]))
+    plot_compression(rows, lambda p, u: sanchez_speed(p, u, density, prefactor), prefactor,
+                     Path(out) / "fig2-compression.png", free_fit=free)
     print(f"{'column':>13} {'u (m/s)':>8} {'v_w (m/s)':>10} {'P_ind (Pa)':>11} {'rho v u (Pa)':>12}")
     for r in rows:
         print(f"{r['column']:>13} {r['amplitude']:8g} {r['wave_speed_fit'] or np.nan:10.1f} "

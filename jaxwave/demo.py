@@ -52,7 +52,7 @@ DEMO_COMPRESSIONS = ("seed-0.1Pa", "seed-1000Pa", "seed-50000Pa")
 def main(out: Path):
     """The paper in miniature on the shipped seed columns: Fig. 2, P and S
     pulses at 4 confining pressures, the table, Figs. 3-7 and the fitted laws."""
-    from inverse.powerlaw import fit_power_law_by_kind
+    from .powerlaw import fit_power_law_by_kind
 
     from .compression import SPEEDS, compression_study, report
 

@@ -106,23 +106,20 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
     return path
 
 
-def plot_compression(rows, prefactor: float, path: Path, free_fit=None, key: str = "wave_speed_fit") -> Path:
+def plot_compression(rows, trend, prefactor: float, path: Path, free_fit=None, key: str = "wave_speed_fit") -> Path:
     """Paper Fig. 2: the compaction front's speed against confining pressure,
     one colour per piston speed u (circles: the runs ``rows`` of
     :func:`jaxwave.compression.compression_study`), with the Sánchez et al.
-    (2022) trend v = C (P_c + rho_bulk v u)^(1/6) for each u (dashed; C =
-    ``prefactor`` m/s Pa^(-1/6), fitted). ``free_fit``: a PowerLawFit of
-    v against P_c + P_ind, quoted in the legend."""
-    from .compression import sanchez_speed
-
+    (2022) trend ``trend(P_c, u)`` -> v (m/s) for each u (dashed; its
+    prefactor C = ``prefactor`` m/s Pa^(-1/6), fitted). ``free_fit``: a
+    PowerLawFit of v against P_c + P_ind, quoted in the legend."""
     fig, ax = plt.subplots(figsize=(9.0, 4.4))
-    density = float(np.mean([r["bulk_density"] for r in rows]))
     p_all = np.array([r["confining_pressure"] for r in rows])
     curve = np.geomspace(p_all.min() / 3, p_all.max() * 3, 100)
     for i, u in enumerate(sorted({r["amplitude"] for r in rows})):
         pts = np.array(sorted((r["confining_pressure"], r[key]) for r in rows if r["amplitude"] == u), float)
         ax.plot(pts[:, 0], pts[:, 1], "o", color=f"C{i}", mfc="none", mew=1.5, label=f"u = {u:g} m/s (jaxwave)")
-        ax.plot(curve, sanchez_speed(curve, u, density, prefactor), "--", color=f"C{i}", lw=1)
+        ax.plot(curve, trend(curve, u), "--", color=f"C{i}", lw=1)
     ax.plot([], [], "k--", lw=1, label=f"Sánchez trend $v = C\\,(P_c + \\rho_b v u)^{{1/6}}$, C = {prefactor:.3g}")
     if free_fit is not None:
         ax.plot([], [], " ", label=f"free fit: $v \\propto (P_c + P_{{ind}})^{{{free_fit.b:.3f} \\pm {free_fit.b_err:.3f}}}$")

@@ -33,8 +33,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-jax.config.update("jax_enable_x64", True)
-
 __all__ = ["JointPowerLawFit", "PowerLawFit", "SharedExponentFit", "fit_power_law", "fit_power_law_by_kind",
            "fit_table", "read_table"]
 

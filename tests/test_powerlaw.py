@@ -1,4 +1,4 @@
-"""Power-law fits (inverse.powerlaw) against closed-form log-log least squares (numpy lstsq)."""
+"""Power-law fits (jaxwave.powerlaw) against closed-form log-log least squares (numpy lstsq)."""
 
 import csv
 import json
