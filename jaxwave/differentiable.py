@@ -14,8 +14,8 @@ each record inside it another, so the backward pass keeps one state per
 chunk, one per record of the chunk being replayed, and the residuals of one
 record's steps (``record_every``).
 
-The neighbour rows are sized by one forward run at the construction
-material, and are fixed inside the traced program. If a run at another
+The neighbour rows have the shapes the forward run at the construction
+material ended with, and are fixed inside the traced program. If a run at another
 material or drive overflows them, or loses a grain, ``f`` returns NaN
 (never a number computed on a truncated list); build a new function there.
 The model terms (friction and rotation, damping) are those of the
@@ -26,16 +26,19 @@ frictional material, with respect to the damping coefficient a damped one.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .drive import PERIOD, pulse_scene
-from .integrate import Engine, Particles, allocate_body_rows, allocate_neighbors, make_engine
+from .driver import run_failed, scan_chunks
+from .integrate import Engine, make_engine
+from .layout import Particles
 from .material import Material
 from .observe import BinSpec
-from .pulse import DT, DURATION, N_BINS, RECORD_EVERY, PulseResult, pulse
+from .pulse import PulseResult, pulse
+from .pulse_spec import PulseSpec, pulse_spec
+from .rows import start_rows
 from .simulate import _particles
 from .wavespeed import FRONT_LEVEL, arrival_times, speed_between, speed_fit
 
@@ -90,19 +93,10 @@ class DifferentiablePulse:
         cast = (lambda x: None if x is None else jnp.asarray(x, dtype))
         p = dataclasses.replace(self.particles, drives=self._drives(cast(amplitude), cast(frequency)))
         state, first = self.engine.init(material, p, self.rows, self.body_rows)
-        n = self.records_per_chunk
-
-        @jax.checkpoint
-        def one_chunk(s, mat, p):
-            return self.engine.chunk(s, mat, p, n_records=n, axis_name=axis_name, remat=True)
-
-        state, recs = jax.lax.scan(lambda s, _: one_chunk(s, material, p), state, None, length=self.n_chunks)
-        ke = (recs.bins.tke + recs.bins.rke).reshape(-1, recs.bins.tke.shape[-1])
-        ke = jnp.concatenate([(first.bins.tke + first.bins.rke)[None], ke])
-        failed = jnp.any(state.neighbors.did_overflow) | (state.error[0] >= 0)
-        if state.body_pairs is not None:
-            failed = failed | jnp.any(state.body_pairs.overflow)
-        return ke, failed
+        chunk = functools.partial(self.engine.chunk, axis_name=axis_name, remat=True)
+        state, recs = scan_chunks(chunk, state, (material, p), self.n_chunks, self.records_per_chunk)
+        ke = jnp.concatenate([(first.bins.tke + first.bins.rke)[None], recs.bins.tke + recs.bins.rke])
+        return ke, run_failed(state)
 
     def arrival_times(self, material: Material, amplitude=None, frequency=None, axis_name=None):
         """(n_bins,) s, bin 1 first; NaN where not reached or the run failed."""
@@ -132,32 +126,30 @@ class DifferentiablePulse:
         return speed_between(arrivals, height, bins)
 
 
-def differentiable_pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD,
-                         duration: float = DURATION, dt: float = DT, record_every: int = RECORD_EVERY,
-                         n_bins: int = N_BINS, precision: str = "f64", material: Material | None = None,
-                         n_periods: int = 1, shear_depth: float | None = None) -> DifferentiablePulse:
+def differentiable_pulse(column, kind: str | None = None, amplitude: float | None = None, *,
+                         spec: PulseSpec | None = None, material: Material | None = None,
+                         **settings) -> DifferentiablePulse:
     """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
     program; runs it forward once (validating the arguments) to size the rows."""
     from .seeds import load_column
     from .column import Column
     if not isinstance(column, Column):
         column = load_column(column)
-    reference = pulse(column, kind, amplitude, period, duration, dt, record_every, n_bins, precision, material,
-                      n_periods, shear_depth, progress=False)
-    material = reference.material
-    scene = pulse_scene(column, kind, amplitude, period, n_periods, shear_depth, dt)
-    bins = BinSpec(n_bins, column.bed_height, column.group == 0)
-    engine = make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
-    particles = _particles(engine, scene, bins)
-    rows = allocate_neighbors(engine, particles.reference, particles.radius)
-    body_rows = allocate_body_rows(engine, particles.reference)
-    n_records = reference.n_steps // record_every
+    spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
+    reference = pulse(column, spec=spec, material=material, progress=False)
+    scene = spec.scene(column)
+    engine = make_engine(scene, reference.material, spec.dt, record_every=spec.record_every, n_bins=spec.n_bins,
+                         precision=spec.precision, skin=spec.skin)
+    particles = _particles(engine, scene, BinSpec(spec.n_bins, column.bed_height, column.group == 0))
+    rows, body_rows = start_rows(engine.rows, particles.reference, particles.radius, reference.run.rows)
+    n_records = spec.n_steps // spec.record_every
     per_chunk = _records_per_chunk(n_records)
-    return DifferentiablePulse(kind, reference, engine, particles, rows, body_rows, n_records // per_chunk,
+    return DifferentiablePulse(spec.kind, reference, engine, particles, rows, body_rows, n_records // per_chunk,
                                per_chunk)
 
 
-def wave_speed_fn(column, kind: str = "P", amplitude: float = 1e-3, *, bins=(16, 7), **pulse_options):
+def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = None, *, bins=(16, 7),
+                  **pulse_options):
     """``f(material, amplitude=None, frequency=None) -> wave speed`` (m/s) of
     the pulse ``jaxwave.pulse(column, kind, amplitude, **pulse_options)``,
     pure and traceable (see the module docstring); ``bins``: two bins
@@ -173,7 +165,7 @@ def wave_speed_fn(column, kind: str = "P", amplitude: float = 1e-3, *, bins=(16,
     return f
 
 
-def arrival_times_fn(column, kind: str = "P", amplitude: float = 1e-3, **pulse_options):
+def arrival_times_fn(column, kind: str | None = None, amplitude: float | None = None, **pulse_options):
     """``f(material, amplitude=None, frequency=None) -> (n_bins,)`` arrival
     times (s), as :func:`wave_speed_fn`."""
     program = differentiable_pulse(column, kind, amplitude, **pulse_options)

@@ -28,13 +28,13 @@ import warnings
 import numpy as np
 
 from .column import Column, _hertz_overlap
-from .drive import PERIOD, pulse_scene, validate_drive
+from .drive import PERIOD
 from .material import Material, effective_modulus, hertz_collision_time
 from .observe import Bins, BinSpec, bin_index
+from .pulse_spec import PulseSpec, pulse_spec
 from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
-DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
 
 
@@ -44,7 +44,7 @@ class PulseResult:
     (T, n_bins) ``tke``, ``rke``, ``ippe``, ``wppe``, ``stress`` and
     ``vmax`` (T, n_bins, 3); ``piston_force`` and ``wall_force`` (T,) N;
     ``bed_height`` m (the binned height); ``material``: the grains';
-    ``run``: the engine's RunResult. Methods taking ``method`` default to
+    ``run``: the engine's RunResult; ``spec``: the pulse's settings. Methods taking ``method`` default to
     "front" for a compression and "peak" for a pulse."""
 
     kind: str
@@ -59,6 +59,7 @@ class PulseResult:
     bed_height: float
     material: Material
     run: RunResult
+    spec: PulseSpec | None = None
 
     @property
     def n_bins(self) -> int:
@@ -203,54 +204,47 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
     return dt if kind == "compression" else min(dt, period / 10)
 
 
-def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD, duration: float = DURATION,
-          dt: float = DT, record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
-          material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
-          progress: bool | None = None, skin: float | None = None) -> PulseResult:
+def pulse(column, kind: str | None = None, amplitude: float | None = None, *, spec: PulseSpec | None = None,
+          material: Material | None = None, progress: bool | None = None, **settings) -> PulseResult:
     """Send a pulse into ``column`` (a :class:`Column`, a shipped name such
     as ``"seed-1000Pa"`` or a file path) and record it.
 
-    Args:
-      kind: "P", "S" or "compression" (see :mod:`jaxwave.drive`).
-      amplitude: m (P, S); the piston speed in m/s for "compression".
-      period: s (default 42 us); n_periods > 1: a continuous sine input.
-      duration: s of simulated time; dt: s; record_every: steps per record.
-      n_bins: bins along the bed; precision: "f64" or "f32".
-      material: default the column's.
-      shear_depth: m of grains under the piston an S pulse drives.
-      skin: neighbour skin, m (default 0.2 max radius; see :func:`jaxwave.run`).
+    The pulse is ``spec`` (default :class:`~jaxwave.pulse_spec.PulseSpec`:
+    a 1 mm P pulse) with ``kind``, ``amplitude`` and ``settings`` (any
+    PulseSpec field: period, duration, dt, record_every, n_bins, precision,
+    n_periods, shear_depth, skin, ...) replaced, e.g.
+    ``pulse(column, "P", 1e-3, duration=2e-3)``. ``material``: default the
+    column's; ``progress``: a progress bar.
     """
-    return pulses(column, kind, [amplitude], period, duration, dt, record_every, n_bins, precision, material,
-                  n_periods, shear_depth, progress, batched=False, skin=skin)[0]
+    spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
+    return pulses(column, spec.kind, [spec.amplitude], spec=spec, material=material, progress=progress,
+                  batched=False)[0]
 
 
-def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: float = DURATION, dt: float = DT,
-           record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
-           material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
-           progress: bool | None = None, batched: bool = True, skin: float | None = None) -> list[PulseResult]:
-    """Pulses of one kind and several ``amplitudes`` on one column (arguments
-    as :func:`pulse`), run as one ``vmap``-batched program (``batched``) or
-    one after another."""
+def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSpec | None = None,
+           material: Material | None = None, progress: bool | None = None, batched: bool = True,
+           **settings) -> list[PulseResult]:
+    """Pulses of one kind and several ``amplitudes`` on one column (the
+    other arguments as :func:`pulse`), run as one ``vmap``-batched program
+    (``batched``) or one after another."""
     from .seeds import load_column
     if not isinstance(column, Column):
         column = load_column(column)
-    amplitudes = [float(a) for a in np.atleast_1d(amplitudes)]
-    for amplitude in amplitudes:
-        validate_drive(kind, amplitude, period, dt, n_periods)
-    if not duration > 0:
-        raise ValueError(f"duration must be > 0 s, got {duration}")
-    check_precision(column, precision, material)
-    n_steps = int(round(duration / dt / record_every)) * record_every
+    spec = pulse_spec(spec, kind=kind, **settings)
+    specs = [spec.replace(amplitude=float(a)) for a in np.atleast_1d(amplitudes)]
+    check_precision(column, spec.precision, material)
     material = column.material if material is None else material
-    scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth, dt) for a in amplitudes]
-    fastest = drive_speed(kind, max(amplitudes), period)
-    bins = BinSpec(n_bins, column.bed_height, column.group == 0)
-    options = dict(precision=precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
+    fastest = drive_speed(spec.kind, max(s.amplitude for s in specs), spec.period)
+    bins = BinSpec(spec.n_bins, column.bed_height, column.group == 0)
+    options = dict(precision=spec.precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
+    scenes = [s.scene(column) for s in specs]
     if batched:
-        if skin is not None:
+        if spec.skin is not None:
             raise ValueError("skin is not an option of batched pulses (they use the default)")
-        runs = run_batch(scenes, material, dt, n_steps, record_every, **options)
+        runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every, **options)
     else:
-        runs = [run(scene, material, dt, n_steps, record_every, skin=skin, **options) for scene in scenes]
-    return [PulseResult(kind, a, float(period), int(n_periods), column, res.time, res.bins, res.body_force[:, 0],
-                        res.wall_force, column.bed_height, material, res) for a, res in zip(amplitudes, runs)]
+        runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, **options)
+                for scene in scenes]
+    return [PulseResult(s.kind, s.amplitude, float(s.period), int(s.n_periods), column, res.time, res.bins,
+                        res.body_force[:, 0], res.wall_force, column.bed_height, material, res, s)
+            for s, res in zip(specs, runs)]

@@ -1,0 +1,77 @@
+"""One pulse's settings as one frozen object.
+
+:class:`PulseSpec` carries everything that defines a pulse besides the
+column and the material: the drive (kind, amplitude, period, number of
+periods, the depth an S pulse shears), the time stepping and what is
+recorded. :func:`jaxwave.pulse`, :func:`jaxwave.pulse.pulses` and
+:func:`jaxwave.differentiable.differentiable_pulse` take its fields as
+keyword arguments, or a whole ``spec=``. A field added here is an option of
+all three.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .drive import PERIOD, pulse_scene, validate_drive
+
+DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
+
+
+@dataclasses.dataclass(frozen=True)
+class PulseSpec:
+    """A pulse (SI units).
+
+    Attributes:
+      kind: "P", "S" or "compression" (see :mod:`jaxwave.drive`).
+      amplitude: m (P, S); the piston speed in m/s for "compression".
+      period: s (default 42 us); n_periods > 1: a continuous sine input.
+      duration: s of simulated time; dt: s; record_every: steps per record.
+      n_bins: bins along the bed; precision: "f64" or "f32".
+      shear_depth: m of grains under the piston an S pulse drives (default
+        2 max diameters).
+      skin: neighbour skin, m (default 0.2 max radius; see :func:`jaxwave.run`).
+    """
+
+    kind: str = "P"
+    amplitude: float = 1e-3
+    period: float = PERIOD
+    duration: float = DURATION
+    dt: float = DT
+    record_every: int = RECORD_EVERY
+    n_bins: int = N_BINS
+    precision: str = "f64"
+    n_periods: int = 1
+    shear_depth: float | None = None
+    skin: float | None = None
+
+    def __post_init__(self):
+        validate_drive(self.kind, self.amplitude, self.period, self.dt, self.n_periods)
+        if not self.duration > 0:
+            raise ValueError(f"duration must be > 0 s, got {self.duration}")
+
+    @property
+    def n_steps(self) -> int:
+        """Steps of ``dt``: ``duration`` rounded to whole records."""
+        return int(round(self.duration / self.dt / self.record_every)) * self.record_every
+
+    def scene(self, column):
+        """The :class:`~jaxwave.scene.Scene` of this pulse on ``column``."""
+        return pulse_scene(column, self.kind, self.amplitude, self.period, self.n_periods, self.shear_depth,
+                           self.dt)
+
+    def replace(self, **changes) -> "PulseSpec":
+        return dataclasses.replace(self, **changes)
+
+
+def pulse_spec(spec: PulseSpec | None = None, **settings) -> PulseSpec:
+    """``spec`` (default :class:`PulseSpec`) with ``settings`` (its field
+    names) replaced; None values of ``kind`` and ``amplitude`` keep the spec's."""
+    names = {f.name for f in dataclasses.fields(PulseSpec)}
+    unknown = sorted(set(settings) - names)
+    if unknown:
+        raise TypeError(f"unknown pulse setting(s) {', '.join(unknown)}; the settings are {', '.join(sorted(names))}")
+    for name in ("kind", "amplitude"):
+        if settings.get(name, 0) is None:
+            del settings[name]
+    return dataclasses.replace(PulseSpec() if spec is None else spec, **settings)
