@@ -111,7 +111,6 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
         state = dict(stage="settle", position=position, velocity=velocity, radius=radius,
                      group=np.zeros(len(radius), np.int64))
         schedule = compression_schedule(max(PRECOMPRESSION, pressure), pressure)
-        ceiling = float(position[:, 1].max() + 10 * r_max)
     else:
         width, seed, radii = start.width, start.seed, start.info.get("radii", radii)
         state = dict(stage="compress", position=start.position, velocity=np.zeros_like(start.position),
@@ -120,81 +119,13 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
     state.update(segment=0, level=0, stage_segments=0, seconds=0.0, steps=0, settle_steps=0)
     if saved is not None:
         state.update({k: (str(v) if k == "stage" else v) for k, v in saved.items() if k != "args"})
-    budget = [max_segments]
-    clock = time.perf_counter() - float(state["seconds"])
-    bar = tqdm(total=None, unit="segment", disable=not progress, leave=False)
-
-    def segment(scene, mat, dt, n_steps, impact_speed=None):
-        if budget[0] is not None:
-            if budget[0] <= 0:
-                bar.close()
-                raise PreparationInterrupted(f"stopped after max_segments at stage {state['stage']} "
-                                             f"segment {state['segment']}; checkpoint {checkpoint}")
-            budget[0] -= 1
-        # Rows sized from the segment's own start (run's default): a resumed
-        # preparation repeats the uninterrupted one's arithmetic exactly.
-        res = run(scene, mat, dt, n_steps, record_every=n_steps // 20, impact_speed=impact_speed,
-                  progress=False)
-        state.update(position=res.scene.position, velocity=res.scene.velocity, segment=int(state["segment"]) + 1,
-                     steps=int(state["steps"]) + n_steps)
-        bar.update(1)
-        return res
-
-    def save():
-        state["seconds"] = time.perf_counter() - clock
-        ckpt.save(**state)
-
-    settling = Material(material.youngs_modulus, material.poisson_ratio, material.density,
-                        damping="coeff_restitution", damping_coefficient=SETTLE_RESTITUTION)
-    while state["stage"] == "settle":
-        radius = state["radius"]
-        scene = Scene(state["position"], radius, state["velocity"], lateral_width=width, wall=True,
-                      gravity=9.81, background_damping=SETTLE_DAMPING,
-                      height=ceiling)
-        res = segment(scene, settling, SETTLE_DT, SETTLE_STEPS, SETTLE_IMPACT)
-        speed = float(np.max(np.linalg.norm(res.scene.velocity, axis=1)))
-        bar.set_description(f"settle (max speed {speed:.2g} m/s)")
-        if speed < SETTLE_SPEED:
-            layer, rp = piston_layer(float(np.max(state["position"][:, 1] + radius)), r_min, width)
-            state.update(stage="compress", settle_steps=int(state["steps"]),
-                         position=np.concatenate([state["position"], layer]),
-                         velocity=np.zeros((len(radius) + len(rp), 3)), radius=np.r_[radius, rp],
-                         group=np.r_[np.zeros(len(radius), np.int64), np.ones(len(rp), np.int64)])
-        elif int(state["segment"]) >= MAX_SEGMENTS:
-            raise RuntimeError(f"bed did not settle in {MAX_SEGMENTS} segments (max speed {speed:.3g} m/s)")
-        save()
-
-    area = width**2
-    elastic = Material(material.youngs_modulus, material.poisson_ratio, material.density)
-    while state["stage"] == "compress":
-        group, radius = state["group"], state["radius"]
-        level = int(state["level"])
-        target = schedule[level]
+    with tqdm(total=None, unit="segment", disable=not progress, leave=False) as bar:
+        segments = _Segments(state, ckpt, max_segments, bar, checkpoint)
+        if start is None:
+            _settle(segments, material, width, float(position[:, 1].max() + 10 * r_max), r_min)
         # A fixed ceiling (it is part of the compiled engine's shape): 3 x the bed's height at the start.
-        ceiling = 3.0 * float(height if start is None else start.bed_height)
-        scene = Scene(state["position"], radius, state["velocity"], group=group, lateral_width=width, wall=True,
-                      groups=(Slab(force=-target * area),), height=ceiling, minimize=True)
-        dt = compress_dt(target)
-        t_c = float(hertz_collision_time(elastic, 2 * radius[group == 0].min(), 1.0))
-        res = segment(scene, elastic, dt, COMPRESS_STEPS, impact_speed=min(1.0, 0.9 * (t_c / (10 * dt)) ** 5))
-        state["stage_segments"] = int(state["stage_segments"]) + 1
-        grains = group == 0
-        residual = residual_force(np.asarray(res.state.force)[: int(grains.sum())], radius[grains], target)
-        wall, piston = res.wall_force[-1] / (target * area), res.body_force[-1, 0] / (target * area)
-        bar.set_description(f"compress {target:g} Pa (wall {wall:.4f}, piston {piston:.4f} P, "
-                            f"residual {residual:.1e})")
-        final = level == len(schedule) - 1
-        balanced = (abs(wall - 1) < REST_PRESSURE and abs(piston - 1) < REST_PRESSURE
-                    and residual < (1 if final else 10) * REST_FORCE)
-        if final and balanced:
-            state.update(stage="done", velocity=np.zeros_like(state["velocity"]))
-        elif not final and (balanced or int(state["stage_segments"]) >= STAGE_SEGMENTS):
-            state.update(level=level + 1, stage_segments=0)
-        elif int(state["segment"]) >= MAX_SEGMENTS:
-            raise RuntimeError(f"column did not come to rest at {pressure} Pa in {MAX_SEGMENTS} segments "
-                               f"(wall {wall:.4f}, piston {piston:.4f} P_c, residual {residual:.2e})")
-        save()
-    bar.close()
+        _compress(segments, material, width, schedule, 3.0 * float(height if start is None else start.bed_height),
+                  pressure)
 
     measured = measure_column(state["position"], state["radius"], state["group"], width, material, pressure)
     info = dict(settle_steps=int(state["settle_steps"]), settle_dt=SETTLE_DT,
@@ -206,3 +137,89 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
     return Column(position=state["position"], radius=state["radius"], group=state["group"], width=width,
                   confining_pressure=float(pressure), material=material, seed=seed, info=info, **measured)
 
+
+class _Segments:
+    """Runs a preparation's segments on its ``state`` (a dict, updated in
+    place) and saves it after each stage test; at most ``max_segments`` in
+    this call."""
+
+    def __init__(self, state: dict, checkpoint: _Checkpoint, max_segments: int | None, bar, path):
+        self.state, self.checkpoint, self.budget, self.bar, self.path = state, checkpoint, max_segments, bar, path
+        self.clock = time.perf_counter() - float(state["seconds"])
+
+    def run(self, scene, material, dt, n_steps, impact_speed=None):
+        state = self.state
+        if self.budget is not None:
+            if self.budget <= 0:
+                raise PreparationInterrupted(f"stopped after max_segments at stage {state['stage']} "
+                                             f"segment {state['segment']}; checkpoint {self.path}")
+            self.budget -= 1
+        # Rows sized from the segment's own start (run's default): a resumed
+        # preparation repeats the uninterrupted one's arithmetic exactly.
+        res = run(scene, material, dt, n_steps, record_every=n_steps // 20, impact_speed=impact_speed,
+                  progress=False)
+        state.update(position=res.scene.position, velocity=res.scene.velocity, segment=int(state["segment"]) + 1,
+                     steps=int(state["steps"]) + n_steps)
+        self.bar.update(1)
+        return res
+
+    def save(self):
+        self.state["seconds"] = time.perf_counter() - self.clock
+        self.checkpoint.save(**self.state)
+
+
+def _settle(segments: _Segments, material: Material, width: float, ceiling: float, r_min: float):
+    """Settle the bed under gravity with damping, then add the piston layer."""
+    state = segments.state
+    settling = Material(material.youngs_modulus, material.poisson_ratio, material.density,
+                        damping="coeff_restitution", damping_coefficient=SETTLE_RESTITUTION)
+    while state["stage"] == "settle":
+        radius = state["radius"]
+        scene = Scene(state["position"], radius, state["velocity"], lateral_width=width, wall=True,
+                      gravity=9.81, background_damping=SETTLE_DAMPING, height=ceiling)
+        res = segments.run(scene, settling, SETTLE_DT, SETTLE_STEPS, SETTLE_IMPACT)
+        speed = float(np.max(np.linalg.norm(res.scene.velocity, axis=1)))
+        segments.bar.set_description(f"settle (max speed {speed:.2g} m/s)")
+        if speed < SETTLE_SPEED:
+            layer, rp = piston_layer(float(np.max(state["position"][:, 1] + radius)), r_min, width)
+            state.update(stage="compress", settle_steps=int(state["steps"]),
+                         position=np.concatenate([state["position"], layer]),
+                         velocity=np.zeros((len(radius) + len(rp), 3)), radius=np.r_[radius, rp],
+                         group=np.r_[np.zeros(len(radius), np.int64), np.ones(len(rp), np.int64)])
+        elif int(state["segment"]) >= MAX_SEGMENTS:
+            raise RuntimeError(f"bed did not settle in {MAX_SEGMENTS} segments (max speed {speed:.3g} m/s)")
+        segments.save()
+
+
+def _compress(segments: _Segments, material: Material, width: float, schedule, ceiling: float, pressure: float):
+    """FIRE under a force-controlled piston, stage by stage down ``schedule``
+    (Pa), until the wall and the piston carry P_c and the grains are at rest."""
+    state = segments.state
+    area = width**2
+    elastic = Material(material.youngs_modulus, material.poisson_ratio, material.density)
+    while state["stage"] == "compress":
+        group, radius = state["group"], state["radius"]
+        level = int(state["level"])
+        target = schedule[level]
+        scene = Scene(state["position"], radius, state["velocity"], group=group, lateral_width=width, wall=True,
+                      groups=(Slab(force=-target * area),), height=ceiling, minimize=True)
+        dt = compress_dt(target)
+        t_c = float(hertz_collision_time(elastic, 2 * radius[group == 0].min(), 1.0))
+        res = segments.run(scene, elastic, dt, COMPRESS_STEPS, impact_speed=min(1.0, 0.9 * (t_c / (10 * dt)) ** 5))
+        state["stage_segments"] = int(state["stage_segments"]) + 1
+        grains = group == 0
+        residual = residual_force(np.asarray(res.state.force)[: int(grains.sum())], radius[grains], target)
+        wall, piston = res.wall_force[-1] / (target * area), res.body_force[-1, 0] / (target * area)
+        segments.bar.set_description(f"compress {target:g} Pa (wall {wall:.4f}, piston {piston:.4f} P, "
+                                     f"residual {residual:.1e})")
+        final = level == len(schedule) - 1
+        balanced = (abs(wall - 1) < REST_PRESSURE and abs(piston - 1) < REST_PRESSURE
+                    and residual < (1 if final else 10) * REST_FORCE)
+        if final and balanced:
+            state.update(stage="done", velocity=np.zeros_like(state["velocity"]))
+        elif not final and (balanced or int(state["stage_segments"]) >= STAGE_SEGMENTS):
+            state.update(level=level + 1, stage_segments=0)
+        elif int(state["segment"]) >= MAX_SEGMENTS:
+            raise RuntimeError(f"column did not come to rest at {pressure} Pa in {MAX_SEGMENTS} segments "
+                               f"(wall {wall:.4f}, piston {piston:.4f} P_c, residual {residual:.2e})")
+        segments.save()
