@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.column import chain_column, chain_sound_speed
+from jaxwave.column import chain_sound_speed
 from jaxwave.compression import (bulk_density, compression_study, fit_sanchez_prefactor, run_duration,
                                  sanchez_speed)
 from jaxwave.wavespeed import arrival_times, front_crossing
@@ -24,10 +24,6 @@ def test_front_crossing_interpolates_between_records():
     with pytest.raises(ValueError, match="level"):
         arrival_times(time, energy, "front")
 
-
-@pytest.fixture(scope="module")
-def chains():
-    return chain_column(1000.0, n_layers=60)
 
 
 def test_slow_piston_front_travels_at_the_chain_sound_speed_and_conserves_momentum(chains):

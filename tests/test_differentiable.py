@@ -13,26 +13,12 @@ from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
 from jaxwave.integrate import allocate_neighbors
 
 FIELDS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient")
-
-
-def top_of_seed(depth=0.25):
-    """The top ``depth`` m of seed-1000Pa (grains and piston), lowered onto
-    the wall: about 420 grains, not at rest at its bottom (which does not
-    matter for derivatives of the simulator)."""
-    c = jw.load_column("seed-1000Pa")
-    keep = (c.group == 1) | (c.position[:, 1] > c.bed_height - depth)
-    grains = keep & (c.group == 0)
-    shift = (c.position[grains, 1] - c.radius[grains]).min()
-    return dataclasses.replace(c, position=c.position[keep] - np.array([0.0, shift, 0.0]),
-                               radius=c.radius[keep], group=c.group[keep], bed_height=float(c.bed_height - shift))
-
-
 OPTIONS = dict(duration=6e-4, n_bins=10, bins=(9, 6))
 
 
 @pytest.fixture(scope="module")
-def column():
-    return top_of_seed()
+def column(seed_top):
+    return seed_top
 
 
 def central_difference(f, material, name, h):

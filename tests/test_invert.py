@@ -9,14 +9,13 @@ import pytest
 from inverse.material import Target, invert_material, parameter_name, read_targets
 from jaxwave.cli import main as cli
 from jaxwave.differentiable import arrival_times_fn
-from test_differentiable import top_of_seed
 
 OPTIONS = dict(duration=1.5e-3, n_bins=10)
 
 
 @pytest.fixture(scope="module")
-def column():
-    return top_of_seed()
+def column(seed_top):
+    return seed_top
 
 
 @pytest.mark.slow

@@ -7,14 +7,10 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.cli import main as cli
-from jaxwave.column import chain_column, chain_sound_speed
+from jaxwave.column import chain_sound_speed
 from jaxwave.drive import pulse_scene
 from jaxwave.io import save_column
 
-
-@pytest.fixture(scope="module")
-def chains():
-    return chain_column(1000.0, n_layers=60)
 
 
 def test_small_long_pulse_travels_at_the_chain_sound_speed(chains):

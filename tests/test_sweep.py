@@ -10,14 +10,9 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.column import chain_column
 from jaxwave.pulse import pulses
 from jaxwave.sweep import as_structured, read_table
 
-
-@pytest.fixture(scope="module")
-def chains():
-    return chain_column(1000.0, n_layers=60)
 
 
 OPTIONS = dict(duration=1.5e-3)
