@@ -6,6 +6,7 @@ must equal the eager result (0.10.2 returns 267911424 for 268435456).
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import jaxwave  # noqa: F401  (enables float64)
@@ -25,5 +26,11 @@ def test_vmapped_matvec_reduction_is_compiled_correctly(dtype, n):
     assert float(jax.jit(f)(x)[-1]) == exact
 
 
-def test_installed_jax_is_not_a_known_bad_release():
-    assert jax.__version__ not in ("0.10.2", "0.11.1")
+def test_vmapped_matvec_reduction_equals_numpy():
+    # The same program family on random data, against numpy in float64.
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(16_385, 3))
+    matrix = rng.normal(size=(3, 3))
+    expected = ((x @ matrix.T) ** 2).sum(1)
+    got = jax.jit(jax.vmap(lambda row: jnp.sum((jnp.asarray(matrix) @ row) ** 2)))(jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-13)

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -18,12 +20,21 @@ def test_effective_moduli_follow_lammps_hertz_material_mixing():
 
 
 def test_collision_time_is_eq1_and_the_paper_value():
+    # Hertz's closed form for two equal spheres: t = 2 (delta_max / v) I with
+    # I = int_0^1 (1 - x^(5/2))^(-1/2) dx = (2/5) B(2/5, 1/2), and delta_max
+    # where the kinetic energy m* v^2 / 2 is stored as (8/15) E* sqrt(R*) delta^(5/2).
     m = jw.Material(**LL)
-    e_eff = 2.1e10 / (2 * (1 - 0.25**2))
-    expected = 2.214 * (3200.0 / e_eff) ** 0.4 * 0.02 / 1500.0**0.2
-    assert float(jw.hertz_collision_time(m, 0.02, 1500.0)) == pytest.approx(expected, rel=1e-14)
-    # The paper's t_c ~ 2e-5 s follows from d = 0.02 m (DESIGN.md §1).
-    assert 1.5e-5 < expected < 3e-5
+    d, v = 0.02, 1500.0
+    e_star = 2.1e10 / (2 * (1 - 0.25**2))
+    m_star = 3200.0 * math.pi * d**3 / 6 / 2
+    delta_max = (15 * m_star * v**2 / (16 * e_star * math.sqrt(d / 4))) ** 0.4
+    integral = 0.4 * math.gamma(0.4) * math.gamma(0.5) / math.gamma(0.9)
+    t_c = float(jw.hertz_collision_time(m, d, v))
+    assert t_c == pytest.approx(2 * integral * delta_max / v, rel=2e-4)     # eq. (1) rounds the constant to 2.214
+    # The paper's t_c ~ 2e-5 s follows from d = 0.02 m, not the d = 0.002 m
+    # printed beside eq. (1) (docs/design.md §1).
+    assert 1.5e-5 < t_c < 3e-5
+    assert float(jw.hertz_collision_time(m, 0.002, v)) == pytest.approx(t_c / 10, rel=1e-12)
 
 
 @pytest.mark.parametrize("field, value, words", [

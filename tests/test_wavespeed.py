@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxwave.wavespeed import arrival_times, reached, speed_between, speed_fit
+from jaxwave.wavespeed import arrival_times, speed_between, speed_fit
 
 
 def synthetic_field(speed=180.0, height=1.8, n_bins=25, dt=4e-6, n=3000, width=60e-6):
@@ -37,14 +37,23 @@ def test_wave_speed_from_bins_16_and_7_and_fit():
 
 
 def test_unreached_bins_are_nan():
-    time, energy, _ = synthetic_field(n=300)            # the pulse reaches only the top bins
-    energy[:, :5] = 1e-9                                # far bins see nothing
-    arrivals = arrival_times(time, energy)
-    assert np.isnan(arrivals[:5]).all()
-    assert not np.isnan(arrivals[-3:]).any()
-    rising = np.isnan(arrivals) & ~np.asarray(reached(energy) | (energy.max(0) < 1e-3 * energy.max()))
-    assert not rising.any()
-    assert np.isnan(float(speed_between(arrivals, 1.8, (16, 2))))
+    # Ten bins, hand-built: a front from the piston (bin 10) down to bin 5,
+    # one record of 4 us per 5 records per bin; bin 4 peaks below 1e-3 of the
+    # largest bin, bin 3 is still rising on the last record, bins 1-2 see nothing.
+    time = np.arange(50) * 4e-6
+    energy = np.zeros((50, 10))
+    peaks = {9: 5, 8: 10, 7: 15, 6: 20, 5: 25, 4: 30}            # bin index: record of its peak
+    for index, record in peaks.items():
+        energy[:, index] = np.exp(-0.5 * ((np.arange(50) - record) / 1.5) ** 2)
+    energy[:, 3] = 5e-4 * np.exp(-0.5 * ((np.arange(50) - 35) / 1.5) ** 2)
+    energy[:, 2] = np.linspace(0.0, 0.5, 50)
+    arrivals = np.asarray(arrival_times(time, energy))
+    expected = np.full(10, np.nan)
+    for index, record in peaks.items():
+        expected[index] = time[record]
+    np.testing.assert_array_equal(arrivals, expected)
+    assert float(speed_between(arrivals, 1.0, (10, 5))) == pytest.approx(0.5 / (25 * 4e-6), rel=1e-12)
+    assert np.isnan(float(speed_between(arrivals, 1.0, (10, 2))))
 
 
 def test_soft_arrival_is_differentiable():
