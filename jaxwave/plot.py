@@ -12,6 +12,22 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _label_log_axis(axis, plain: bool = False):
+    """Label a log axis at 1, 2 and 5 per decade (and 1.5, 3, 4, 6, 8 when it
+    spans about a decade or less), so a narrow range still has numbers on it;
+    ``plain`` writes 150 rather than 1.5 x 10^2."""
+    low, high = sorted(axis.get_view_interval())
+    decades = np.log10(high / low) if low > 0 else np.inf
+    subs = (1.0, 2.0, 5.0) if decades > 1.2 else (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
+    axis.set_major_locator(matplotlib.ticker.LogLocator(base=10.0, subs=subs if decades <= 3 else (1.0,)))
+    if plain:
+        axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    else:
+        every = matplotlib.ticker.LogFormatterSciNotation(labelOnlyBase=False, minor_thresholds=(np.inf, np.inf))
+        axis.set_major_formatter(every)
+    axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+
+
 def plot_energies(res, path: Path) -> Path:
     """Paper Fig. 3: the bed's energies (sums over the bins) against time."""
     b = res.bins
@@ -94,8 +110,8 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
             p = np.geomspace(pts[:, 0].min(), pts[:, 0].max(), 50)
             ax.loglog(p, f.predict(p), "-", color=colour,
                       label=f"{kind}: v = {f.a:.3g} P$^{{{f.b:.3f} \\pm {f.b_err:.3f}}}$")
-    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    _label_log_axis(ax.xaxis)
+    _label_log_axis(ax.yaxis, plain=True)
     ax.set_xlabel("stable pressure $P_c + P_{induced}$ (Pa)")
     ax.set_ylabel("wave speed (m/s)")
     ax.set_title("Wave speed vs stable pressure")
