@@ -1,6 +1,6 @@
 """jaxwave: differentiable DEM of P and S wave pulses in lightly confined granular columns.
 
-float64 is enabled on import (DESIGN.md §3: at P_c = 0.1 Pa overlaps are ~1e-9 m);
+float64 is enabled on import (docs/design.md §3: at P_c = 0.1 Pa overlaps are ~1e-9 m);
 ``precision="f32"`` is a per-run opt-in.
 """
 

@@ -1,4 +1,4 @@
-"""Drives of a prepared column (paper §2.2, DESIGN.md §4): the scene of a pulse.
+"""Drives of a prepared column (paper §2.2, docs/design.md §4): the scene of a pulse.
 
 * ``"P"``: the piston follows y(t) = y0 - A sin(2 pi f t) for ``n_periods``
   periods, then holds.

@@ -3,7 +3,7 @@
 Grains use a jax-md Dense neighbour list (one padded row of neighbour ids per
 grain; the pad id is the grain count). The members of rigid bodies (a piston
 of small spheres) are kept out of it: a piston sphere has ~180 neighbours
-within a grain cutoff and would pad every row to that width (DESIGN.md §3).
+within a grain cutoff and would pad every row to that width (docs/design.md §3).
 Their contacts with grains go through :class:`BodyPairs`, one short row of
 nearby grains per member, rebuilt when anything moved more than half a skin.
 

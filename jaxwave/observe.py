@@ -1,4 +1,4 @@
-"""Bin observables (DESIGN.md §5), computed on device at every record.
+"""Bin observables (docs/design.md §5), computed on device at every record.
 
 The bed between the wall (y = 0) and its top at the start of a run is cut
 into ``n_bins`` equal slices along y; bin 0 here (bin 1 in the paper, the API

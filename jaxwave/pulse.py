@@ -188,7 +188,7 @@ def check_precision(column: Column, precision: str, material: Material | None = 
         warnings.warn(f"precision='f32' cannot resolve this column's static state: contact overlaps at "
                       f"P_c = {column.confining_pressure:g} Pa are ~{overlap:.2g} m, below {F32_RESOLUTION} f32 "
                       f"units ({ulp:.2g} m) at y = {column.bed_height:.3g} m; the column will not stay at rest. "
-                      "Use 'f64' (DESIGN.md §3).", stacklevel=3)
+                      "Use 'f64' (docs/design.md §3).", stacklevel=3)
 
 
 def largest_timestep(column: Column, kind: str, amplitude: float, period: float = PERIOD,

@@ -184,7 +184,7 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     Args:
       record_every: steps between records (``n_steps`` must be a multiple).
       trajectory: also record positions and velocities (T, N, 3).
-      precision: "f64" (default) or "f32" (faster, see DESIGN.md §3).
+      precision: "f64" (default) or "f32" (faster, see docs/design.md §3).
       skin: neighbour skin, m (default 0.2 max radius); rows are rebuilt when
         a grain moved more than skin / 2.
       neighbor_capacity: force the initial row width (overflow is recovered).
