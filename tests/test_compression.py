@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.column import chain_column, chain_sound_speed
+from jaxwave.column import chain_sound_speed
 from jaxwave.compression import (bulk_density, compression_study, fit_sanchez_prefactor, run_duration,
                                  sanchez_speed)
 from jaxwave.wavespeed import arrival_times, front_crossing
@@ -24,10 +24,6 @@ def test_front_crossing_interpolates_between_records():
     with pytest.raises(ValueError, match="level"):
         arrival_times(time, energy, "front")
 
-
-@pytest.fixture(scope="module")
-def chains():
-    return chain_column(1000.0, n_layers=60)
 
 
 def test_slow_piston_front_travels_at_the_chain_sound_speed_and_conserves_momentum(chains):
@@ -75,7 +71,7 @@ def test_run_duration_and_bad_speeds():
 
 @pytest.mark.slow
 def test_seed_column_fronts_match_lammps_and_momentum_balance(tmp_path):
-    # LAMMPS on seed-like columns (DESIGN.md §5): fronts of 215-230 m/s at
+    # LAMMPS on seed-like columns (docs/design.md §5): fronts of 215-230 m/s at
     # u = 1 m/s and 370-385 m/s at 10 m/s, for P_c = 100 Pa - 10 kPa.
     rows = compression_study(["seed-1000Pa"], [1.0, 10.0], table=tmp_path / "c.csv", progress=False)
     v = {r["amplitude"]: r["wave_speed_fit"] for r in rows}
