@@ -18,6 +18,7 @@ from .material import (Material, effective_modulus, effective_radius,  # noqa: E
                        effective_shear_modulus, hertz_collision_time)
 from .prepare import PreparationInterrupted, prepare_column  # noqa: E402
 from .pulse import PulseResult, pulse  # noqa: E402
+from .pulse_spec import PulseSpec  # noqa: E402
 from .scene import Kinematic, Scene, Slab  # noqa: E402
 from .seeds import load_column, shipped_columns  # noqa: E402
 from .sweep import sweep  # noqa: E402
@@ -27,6 +28,6 @@ __all__ = [
     "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",
     "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run",
     "RunResult", "SimulationError", "check_timestep", "Column", "prepare_column", "PreparationInterrupted",
-    "load_column", "shipped_columns", "pulse", "PulseResult", "sweep",
+    "load_column", "shipped_columns", "pulse", "PulseResult", "PulseSpec", "sweep",
 ]
 __version__ = "0.1.0"

@@ -33,7 +33,7 @@ from .material import Material
 from .neighbors import GrainRows
 from .rows import RowSpec, allocate_bodies, allocate_grains, row_spec
 from .scene import Scene
-from .verlet import ERROR_ESCAPED, ERROR_NAN, State, verlet  # noqa: F401  (re-exported)
+from .verlet import State, verlet
 
 DTYPES = {"f64": jnp.float64, "f32": jnp.float32}
 BATCH = "batch"   # the vmap axis of a batched run
