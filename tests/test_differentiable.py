@@ -56,6 +56,7 @@ def test_only_e_over_rho_matters(column, frictionless):
                                                                           rel=1e-9)
 
 
+@pytest.mark.slow
 def test_drive_derivatives_and_jvp(column, frictionless):
     f, forward, grad = frictionless
     m = column.material

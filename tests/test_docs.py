@@ -1,15 +1,19 @@
 """The Python examples of the README and the guide run as printed.
 
-Each document's ``python`` blocks run in order in one namespace. After each
-block the name ``column`` is bound to the small Hertz-chain column (549
-particles), so the examples load a shipped column as a reader would but
-pulse a column that runs in seconds.
+Each document's ``python`` blocks run in order in one namespace, with
+``jaxwave.load_column`` returning the small Hertz-chain column (549
+particles) whatever it is asked for: the examples read as a user would
+write them on a shipped column. Running them compiles a dozen programs
+(pulses, gradients, an inversion), so those two tests are slow ones; the
+default suite checks that every block compiles.
 """
 
 import re
 from pathlib import Path
 
 import pytest
+
+import jaxwave
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
@@ -21,25 +25,29 @@ def python_blocks(path):
 
 def run_blocks(path, column, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(jaxwave, "load_column", lambda name: column)
     namespace = {}
-    blocks = python_blocks(path)
-    for i, block in enumerate(blocks):
+    for i, block in enumerate(python_blocks(path)):
         exec(compile(block, f"{path.name} block {i + 1}", "exec"), namespace)
-        namespace["column"] = column
     return namespace
 
 
 @pytest.mark.parametrize("name, at_least", [("README.md", 1), ("docs/guide.md", 8)])
-def test_documents_have_their_examples(name, at_least):
-    assert len(python_blocks(ROOT / name)) >= at_least
+def test_documents_have_their_examples_and_they_compile(name, at_least):
+    blocks = python_blocks(ROOT / name)
+    assert len(blocks) >= at_least
+    for i, block in enumerate(blocks):
+        compile(block, f"{name} block {i + 1}", "exec")
 
 
+@pytest.mark.slow
 def test_readme_quickstart_runs(chains, monkeypatch, tmp_path):
     namespace = run_blocks(ROOT / "README.md", chains, monkeypatch, tmp_path)
     assert namespace["res"].wave_speed_fit() > 0
     assert namespace["dv"].youngs_modulus > 0          # stiffer grains carry the pulse faster
 
 
+@pytest.mark.slow
 def test_guide_examples_run(chains, monkeypatch, tmp_path):
     namespace = run_blocks(ROOT / "docs" / "guide.md", chains, monkeypatch, tmp_path)
     assert (tmp_path / "sweep.csv").exists() and (tmp_path / "column.dump").exists()

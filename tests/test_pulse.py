@@ -13,6 +13,7 @@ from jaxwave.io import save_column
 
 
 
+@pytest.mark.slow
 def test_small_long_pulse_travels_at_the_chain_sound_speed(chains):
     # A << static overlap (6e-7 m) and a period long against the contact
     # time: the linear regime; the group velocity at f = 500 Hz is within

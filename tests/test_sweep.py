@@ -45,6 +45,7 @@ def test_sweep_table_and_resume(chains, tmp_path, monkeypatch):
     assert array["kind"].tolist() == ["P", "P"] and np.all(array["wave_speed_fit"] > 100)
 
 
+@pytest.mark.slow
 def test_sharding_over_two_cpu_devices_gives_the_same_table(chains, tmp_path):
     from jaxwave.io import save_column
     path = save_column(chains, tmp_path / "chains.npz")
