@@ -41,6 +41,24 @@ def _checkpoint_state(path):
         return {k: f[k] for k in ("stage", "segment", "position", "velocity", "radius", "group")}
 
 
+def test_an_interrupted_recompression_resumes_to_the_same_column(chains, tmp_path):
+    """The Hertz chains re-compressed from 1 kPa to 300 Pa (two FIRE
+    segments): interrupted after the first segment and resumed, or run
+    straight through, the same column bit for bit."""
+    options = dict(start=chains, progress=False)
+    straight = jw.prepare_column(300.0, checkpoint=tmp_path / "straight.npz", **options)
+    with pytest.raises(jw.PreparationInterrupted):
+        jw.prepare_column(300.0, checkpoint=tmp_path / "resumed.npz", max_segments=1, **options)
+    resumed = jw.prepare_column(300.0, checkpoint=tmp_path / "resumed.npz", **options)
+    assert straight.wall_pressure == pytest.approx(300.0, rel=0.05)
+    for key in ("position", "radius", "group"):
+        np.testing.assert_array_equal(getattr(resumed, key), getattr(straight, key), err_msg=key)
+    a, b = _checkpoint_state(tmp_path / "straight.npz"), _checkpoint_state(tmp_path / "resumed.npz")
+    for key in a:
+        np.testing.assert_array_equal(b[key], a[key], err_msg=key)
+
+
+@pytest.mark.slow
 def test_an_interrupted_preparation_resumes_to_the_same_state(tmp_path):
     """Interrupted twice (once in each stage) and resumed, or run straight
     through: the same segments from the same saved states, bit for bit."""
