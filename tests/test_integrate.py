@@ -144,8 +144,8 @@ def test_float32_is_selectable_per_run(material):
     pos, rad = jittered_lattice(radius_range=(0.0115, 0.01202), jitter=1e-6, seed=1)
     vel = np.random.default_rng(1).uniform(-0.01, 0.01, pos.shape)
     scene = jw.Scene(pos, rad, vel, lateral_width=0.12)
-    f64 = jw.run(scene, material, 1e-6, 2000, record_every=100)
-    f32 = jw.run(scene, material, 1e-6, 2000, record_every=100, precision="f32")
+    f64 = jw.run(scene, material, 1e-6, 2000, record_every=50)     # the NVE test's compiled engine
+    f32 = jw.run(scene, material, 1e-6, 2000, record_every=50, precision="f32")
     assert f32.state.position.dtype == np.float32 and f64.state.position.dtype == np.float64
     # Kinetic energy agrees to f32's resolution of the contact forces.
     np.testing.assert_allclose(f32.kinetic_energy, f64.kinetic_energy, rtol=1e-3)

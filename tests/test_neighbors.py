@@ -6,14 +6,17 @@ import numpy as np
 
 from jaxwave.forces import row_sums
 from jaxwave.neighbors import allocate_grain_rows, grain_neighbor_fns
-from jaxwave.packing import random_packing
 from jaxwave.space import column_space
 
 WIDTH = 0.15
 
 
 def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
-    position, radius = random_packing(300, lateral_width=WIDTH, seed=3)
+    # 300 grains dropped at random (overlaps allowed: rows are about reach, not contact)
+    rng = np.random.default_rng(3)
+    radius = rng.uniform(0.01, 0.015, 300)
+    height = 4 / 3 * np.pi * np.sum(radius**3) / (0.58 * WIDTH**2)
+    position = rng.uniform(0.0, 1.0, (300, 3)) * np.array([WIDTH, height, WIDTH])
     skin = 0.003
     displacement, _ = column_space(WIDTH)
     box = np.array([WIDTH, position[:, 1].max() + 0.05, WIDTH])
