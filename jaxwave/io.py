@@ -16,6 +16,7 @@ from .column import Column
 from .material import Material
 
 FORMAT_VERSION = 1
+ZIP_SIGNATURE = b"PK\x03\x04"   # the first bytes of every .npz (a zip archive)
 
 
 def save_column(column: Column, path) -> Path:
@@ -40,12 +41,20 @@ def read_column(path) -> Column:
     file, or another format version, is a clear ``ValueError``."""
     path = Path(path)
     try:
+        with open(path, "rb") as f:
+            signature = f.read(4)
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read the column file: {err}") from err
+    if signature != ZIP_SIGNATURE:
+        raise ValueError(f"{path}: not a readable jaxwave column (.npz): it does not start with the zip signature "
+                         "of an .npz archive (a corrupt file, or another format under an .npz name)")
+    try:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
-    except (OSError, ValueError, EOFError) as err:
-        raise ValueError(f"{path}: not a readable jaxwave column (.npz): {err}") from err
-    except Exception as err:   # zipfile.BadZipFile and friends
-        raise ValueError(f"{path}: not a readable jaxwave column (.npz): {err}") from err
+    except Exception as err:   # zipfile.BadZipFile, EOFError, OSError, ValueError of a damaged archive
+        reason = ("it holds pickled Python objects, which jaxwave never writes" if "allow_pickle" in str(err)
+                  else str(err))
+        raise ValueError(f"{path}: not a readable jaxwave column (.npz): {reason}") from err
     if "format_version" not in data:
         raise ValueError(f"{path}: no format_version: not a jaxwave column file")
     version = int(data["format_version"])

@@ -28,6 +28,15 @@ def _is_user_value(x) -> bool:
     return isinstance(x, (numbers.Number, np.ndarray, np.generic))
 
 
+def _is_wrong_type(x) -> bool:
+    """Values that are never a material constant: text, bools, complex
+    numbers, containers (jax rebuilds Materials with placeholder objects and
+    None leaves, so other types pass)."""
+    if isinstance(x, (np.ndarray, np.generic)):
+        return x.dtype == bool or not np.issubdtype(x.dtype, np.number) or np.iscomplexobj(x)
+    return isinstance(x, (str, bytes, bool, complex, list, tuple, dict, set))
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Material:
@@ -66,22 +75,26 @@ class Material:
             raise ValueError(f"damping must be one of {DAMPING_MODELS}, got {self.damping!r}")
         checks = [
             ("youngs_modulus", self.youngs_modulus, lambda v: v > 0, "> 0 Pa"),
-            ("poisson_ratio", self.poisson_ratio, lambda v: -1.0 < v < 0.5, "in (-1, 0.5)"),
+            ("poisson_ratio", self.poisson_ratio, lambda v: (-1.0 < v) & (v < 0.5), "in (-1, 0.5)"),
             ("density", self.density, lambda v: v > 0, "> 0 kg/m^3"),
             ("friction", self.friction, lambda v: v >= 0, ">= 0"),
             ("tangential_damping", self.tangential_damping, lambda v: v >= 0, ">= 0"),
+            ("damping_coefficient", self.damping_coefficient, lambda v: v >= 0, ">= 0"),
         ]
         if self.damping == "viscoelastic":
-            checks.append(("damping_coefficient", self.damping_coefficient, lambda v: v >= 0,
-                           ">= 0 1/(m s) for viscoelastic damping"))
+            checks[-1] = ("damping_coefficient", self.damping_coefficient, lambda v: v >= 0,
+                          ">= 0 1/(m s) for viscoelastic damping")
         elif self.damping is not None:
-            checks.append(("damping_coefficient", self.damping_coefficient, lambda v: 0 < v <= 1,
-                           f"a restitution coefficient in (0, 1] for {self.damping} damping"))
+            checks[-1] = ("damping_coefficient", self.damping_coefficient, lambda v: (0 < v) & (v <= 1),
+                          f"a restitution coefficient in (0, 1] for {self.damping} damping")
         for name, value, ok, valid in checks:
+            if _is_wrong_type(value):
+                raise ValueError(f"{name} must be a number, {valid}, got {value!r} ({type(value).__name__})")
             if _is_user_value(value):
-                v = float(np.asarray(value))
-                if not np.isfinite(v) or not ok(v):
-                    raise ValueError(f"{name} must be {valid}, got {v}")
+                v = np.asarray(value, dtype=np.float64)
+                bad = ~(np.isfinite(v) & ok(v))
+                if np.any(bad):
+                    raise ValueError(f"{name} must be {valid}, got {v[bad].flat[0] if v.ndim else float(v)}")
 
     @property
     def frictional(self) -> bool:

@@ -9,9 +9,12 @@ background damping, drives, bodies) are compiled into its step.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from typing import Callable, Union
 
 import numpy as np
+
+from .checks import integer_ids, non_negative, number
 
 # Beyond delta / R_eff = 0.1 the Hertz half-space assumptions no longer hold.
 MAX_RELATIVE_OVERLAP = 0.1
@@ -110,6 +113,10 @@ class Scene:
       height: upper bound of the domain in y, m; a grain above it (or below
         the wall, or NaN) stops the run with an error naming step and grain.
         Default: the top of the scene plus its extent (at least 10 diameters).
+      lateral_bounds: ((x_lo, x_hi), (z_lo, z_hi)), m, of a free scene
+        (``lateral_width=None``): a grain outside them stops the run with an
+        error naming step and grain. Default: the initial x and z extent
+        widened on each side by that extent (at least 10 diameters).
       minimize: FIRE energy minimisation in place of dynamics (free grains
         and slabs; Bitzek et al. 2006): the path is not physical, the end
         state is force balanced. For preparing packings.
@@ -127,6 +134,7 @@ class Scene:
     angular_velocity: np.ndarray | None = None
     height: float | None = None
     minimize: bool = False
+    lateral_bounds: tuple | None = None
 
     def __post_init__(self):
         position = np.asarray(self.position, dtype=np.float64)
@@ -140,7 +148,7 @@ class Scene:
         velocity = _as_array("velocity", np.zeros((n, 3)) if self.velocity is None else self.velocity, (n, 3))
         omega = _as_array("angular_velocity",
                           np.zeros((n, 3)) if self.angular_velocity is None else self.angular_velocity, (n, 3))
-        group = _as_array("group", np.zeros(n) if self.group is None else self.group, (n,), np.int64)
+        group = integer_ids("group", np.zeros(n, np.int64) if self.group is None else self.group, n)
         groups = tuple(self.groups)
         for spec in groups:
             if not isinstance(spec, (Kinematic, Slab)):
@@ -152,15 +160,13 @@ class Scene:
             if not np.any(group == g):
                 raise ValueError(f"group {g} ({type(groups[g - 1]).__name__}) has no members")
         if self.lateral_width is not None:
-            if not self.lateral_width > 0:
+            if not isinstance(self.lateral_width, numbers.Real) or not self.lateral_width > 0:
                 raise ValueError(f"lateral_width must be > 0 m or None, got {self.lateral_width}")
             if self.lateral_width < 3 * 2 * radius.max():
                 raise ValueError(f"lateral_width must be at least 3 max diameters "
                                  f"({6 * radius.max():.4g} m), got {self.lateral_width}")
-        if self.gravity < 0:
-            raise ValueError(f"gravity must be >= 0 m/s^2 (it acts along -y), got {self.gravity}")
-        if self.background_damping < 0:
-            raise ValueError(f"background_damping must be >= 0 1/s, got {self.background_damping}")
+        gravity = non_negative("gravity", self.gravity, "m/s^2, along -y")
+        background_damping = non_negative("background_damping", self.background_damping, "1/s")
         if self.wall and np.any(position[:, 1] <= 0):
             i = int(np.argmin(position[:, 1]))
             raise ValueError(f"with wall=True every grain must start above y = 0; grain {i} is at y = {position[i, 1]}")
@@ -168,17 +174,37 @@ class Scene:
         if height is None:
             span = position[:, 1].max() - min(position[:, 1].min(), 0.0 if self.wall else np.inf)
             height = position[:, 1].max() + max(span, 20 * radius.max())
-        elif not height > position[:, 1].max():
+        elif not number("height", height, "m") > position[:, 1].max():
             raise ValueError(f"height must be above the highest grain ({position[:, 1].max()} m), got {height}")
         for name, value in [("position", position), ("radius", radius), ("velocity", velocity),
                             ("angular_velocity", omega), ("group", group), ("groups", groups),
-                            ("height", float(height))]:
+                            ("height", float(height)), ("gravity", gravity),
+                            ("background_damping", background_damping),
+                            ("lateral_bounds", self._lateral_bounds(position, radius))]:
             object.__setattr__(self, name, value)
         worst = max_relative_overlap(self)
         if worst[0] > MAX_RELATIVE_OVERLAP:
             raise ValueError(
                 f"initial overlap of grains {worst[1]} and {worst[2]} is {worst[0]:.3g} R_eff; "
                 f"Hertz contact holds for overlap/R_eff <= {MAX_RELATIVE_OVERLAP}")
+
+    def _lateral_bounds(self, position, radius):
+        """((x_lo, x_hi), (z_lo, z_hi)) m of a free scene; None when periodic."""
+        if self.lateral_width is not None:
+            return None
+        if self.lateral_bounds is not None:
+            (x_lo, x_hi), (z_lo, z_hi) = self.lateral_bounds
+            bounds = tuple((number("lateral_bounds", lo, "m"), number("lateral_bounds", hi, "m"))
+                           for lo, hi in ((x_lo, x_hi), (z_lo, z_hi)))
+            for axis, (lo, hi), k in zip("xz", bounds, (0, 2)):
+                if not lo < position[:, k].min() <= position[:, k].max() < hi:
+                    raise ValueError(f"lateral_bounds must hold every grain: {axis} spans "
+                                     f"[{position[:, k].min()}, {position[:, k].max()}] m, got ({lo}, {hi})")
+            return bounds
+        span = np.ptp(position, axis=0)
+        margin = np.maximum(span, 20 * radius.max())
+        lo, hi = position.min(0) - margin, position.max(0) + margin
+        return (float(lo[0]), float(hi[0])), (float(lo[2]), float(hi[2]))
 
     @property
     def n_particles(self) -> int:

@@ -1,0 +1,178 @@
+"""Input checks of the public entry points, run before anything compiles.
+
+Each check raises a ``ValueError`` that names the argument, its valid values
+and the value given (the CLI prints it as one line), or issues a
+:class:`ResolutionWarning` where a value is valid but gives dubious numbers.
+"""
+
+from __future__ import annotations
+
+import numbers
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .material import Material
+
+PRECISIONS = ("f64", "f32")
+# Travel per step: two grains closing at the impact speed may approach by at
+# most this fraction of the smallest radius in one step (beyond it they
+# overlap by R_eff within a step, or pass through each other).
+MAX_STEP_TRAVEL = 0.5
+# A bin thinner than this many mean grain diameters holds too few grains:
+# per-bin energies and stresses jump as single centres cross its edges.
+MIN_BIN_DIAMETERS = 1.0
+
+
+class ResolutionWarning(UserWarning):
+    """A valid setting that resolves the physics poorly (the message says how)."""
+
+
+def number(name: str, value, unit: str = "") -> float:
+    """``value`` as a float: a real, finite number (not a string or a bool)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray, np.generic)):
+        raise ValueError(f"{name} must be a number{_unit(unit)}, got {value!r} ({type(value).__name__})")
+    array = np.asarray(value)
+    if array.shape != () or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+        raise ValueError(f"{name} must be a real number{_unit(unit)}, got {value!r}")
+    result = float(array)
+    if not np.isfinite(result):
+        raise ValueError(f"{name} must be finite{_unit(unit)}, got {result}")
+    return result
+
+
+def positive(name: str, value, unit: str = "") -> float:
+    """A finite number > 0."""
+    result = number(name, value, unit)
+    if not result > 0:
+        raise ValueError(f"{name} must be > 0{_unit(unit)}, got {result}")
+    return result
+
+
+def non_negative(name: str, value, unit: str = "") -> float:
+    """A finite number >= 0."""
+    result = number(name, value, unit)
+    if result < 0:
+        raise ValueError(f"{name} must be >= 0{_unit(unit)}, got {result}")
+    return result
+
+
+def positive_int(name: str, value) -> int:
+    """An integer >= 1 (Python or numpy; not a bool, not 2.0)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def one_of(name: str, value, choices):
+    """``value`` if it is one of ``choices``."""
+    if not isinstance(value, (str, type(None))) or value not in choices:
+        raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
+    return value
+
+
+def material_or_none(value, name: str = "material"):
+    """A :class:`Material` or None (the column's)."""
+    if value is not None and not isinstance(value, Material):
+        raise ValueError(f"{name} must be a jaxwave.Material or None (the column's), got {value!r} "
+                         f"({type(value).__name__})")
+    return value
+
+
+def integer_ids(name: str, value, n: int) -> np.ndarray:
+    """(n,) int64 ids from integer-valued numbers; a fractional id is an error, not truncated."""
+    array = np.asarray(value)
+    if array.shape != (n,):
+        raise ValueError(f"{name} must have shape {(n,)}, got {array.shape}")
+    if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+        raise ValueError(f"{name} must hold integers, got dtype {array.dtype}")
+    if not np.issubdtype(array.dtype, np.integer):
+        bad = ~np.isfinite(array) | (array != np.round(array))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name} must hold integers, got {array[i].item()!r} at index {i}")
+    return array.astype(np.int64)
+
+
+def step_travel(radius: float, speed: float, dt: float, source: str):
+    """Refuse a step in which two grains closing at ``speed`` (m/s) move more
+    than ``MAX_STEP_TRAVEL`` of the smallest ``radius`` (m): they would
+    overlap far beyond Hertz within one step or tunnel through each other."""
+    travel = speed * dt
+    if travel > MAX_STEP_TRAVEL * radius:
+        raise ValueError(
+            f"dt must be <= {MAX_STEP_TRAVEL} R_min / v = {MAX_STEP_TRAVEL * radius / speed:.3g} s: grains closing "
+            f"at {speed:.3g} m/s ({source}) travel {travel:.3g} m per step of {dt:.3g} s, more than "
+            f"{MAX_STEP_TRAVEL} x the smallest radius {radius:.3g} m, so they can pass through each other; "
+            "reduce dt or the speeds")
+
+
+def writable_table(path, name: str = "table") -> Path:
+    """A CSV path the caller may append to: its folder exists and is writable."""
+    path = Path(path)
+    folder = path.parent
+    if not folder.is_dir():
+        raise ValueError(f"{name} {str(path)!r}: folder {str(folder)!r} does not exist")
+    if path.is_dir():
+        raise ValueError(f"{name} {str(path)!r} is a folder, not a file")
+    target = path if path.exists() else folder
+    if not os.access(target, os.W_OK):
+        raise ValueError(f"{name} {str(path)!r}: {str(target)!r} is not writable")
+    return path
+
+
+def n_bins_for_window(n_bins, highest: int, used: str) -> int:
+    """``n_bins`` as a positive integer with at least ``highest`` bins
+    (``used`` says which bins the results read)."""
+    n_bins = positive_int("n_bins", n_bins)
+    if n_bins < highest:
+        raise ValueError(f"n_bins must be >= {highest}: {used}; got {n_bins}")
+    return n_bins
+
+
+def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
+    """Warn (``ResolutionWarning``) when bins are thinner than
+    ``MIN_BIN_DIAMETERS`` mean grain diameters."""
+    width = bed_height / n_bins
+    if width < MIN_BIN_DIAMETERS * mean_diameter:
+        most = int(bed_height / (MIN_BIN_DIAMETERS * mean_diameter))
+        warnings.warn(f"n_bins={n_bins} makes bins {width:.3g} m thick, thinner than {MIN_BIN_DIAMETERS:g} mean grain "
+                      f"diameter ({mean_diameter:.3g} m): a bin holds a few grains or none, and its energies and "
+                      f"stresses follow single grains; use n_bins <= {most}", ResolutionWarning, stacklevel=4)
+
+
+def pulse_options(column, kinds, amplitudes, *, period, duration, dt, record_every, n_bins, precision, material,
+                  n_periods, shear_depth, highest_bin: int, bins_used: str) -> int:
+    """Check the arguments of :func:`jaxwave.pulse` for every kind and
+    amplitude before any run; returns the number of steps."""
+    from .drive import KINDS, validate_drive    # drive builds on scene, which uses these checks
+    for kind in kinds:
+        one_of("kind", kind, KINDS)
+    for a in amplitudes:
+        number("amplitude", a, "m (m/s for a compression)")
+    period, dt = positive("period", period, "s"), positive("dt", dt, "s")
+    duration = positive("duration", duration, "s")
+    record_every = positive_int("record_every", record_every)
+    n_bins_for_window(n_bins, highest_bin, bins_used)
+    one_of("precision", precision, PRECISIONS)
+    material_or_none(material)
+    if not isinstance(n_periods, (numbers.Integral, np.integer)) or isinstance(n_periods, bool):
+        raise ValueError(f"n_periods must be a positive integer, got {n_periods!r}")
+    if shear_depth is not None:
+        positive("shear_depth", shear_depth, "m")
+    for kind in kinds:
+        for a in amplitudes:
+            validate_drive(kind, float(a), period, dt, n_periods)
+    n_steps = int(round(duration / dt / record_every)) * record_every
+    if n_steps == 0:
+        raise ValueError(f"duration must hold at least one record (record_every x dt = {record_every * dt:.3g} s), "
+                         f"got {duration:.3g} s")
+    grains = column.group == 0
+    bin_resolution(n_bins, column.bed_height, 2 * float(np.mean(column.radius[grains])))
+    return n_steps
+
+
+def _unit(unit: str) -> str:
+    return f" ({unit})" if unit else ""
