@@ -7,8 +7,8 @@ and the value given (the CLI prints it as one line), or issues a
 
 from __future__ import annotations
 
+import inspect
 import numbers
-import os
 import warnings
 from pathlib import Path
 
@@ -110,16 +110,21 @@ def step_travel(radius: float, speed: float, dt: float, source: str):
 
 
 def writable_table(path, name: str = "table") -> Path:
-    """A CSV path the caller may append to: its folder exists and is writable."""
+    """A file path the caller can append to (tried: opened for appending;
+    a file created by the try is removed)."""
     path = Path(path)
-    folder = path.parent
-    if not folder.is_dir():
-        raise ValueError(f"{name} {str(path)!r}: folder {str(folder)!r} does not exist")
+    if not path.parent.is_dir():
+        raise ValueError(f"{name} {str(path)!r}: folder {str(path.parent)!r} does not exist")
     if path.is_dir():
         raise ValueError(f"{name} {str(path)!r} is a folder, not a file")
-    target = path if path.exists() else folder
-    if not os.access(target, os.W_OK):
-        raise ValueError(f"{name} {str(path)!r}: {str(target)!r} is not writable")
+    existed = path.exists()
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as err:
+        raise ValueError(f"{name} {str(path)!r} is not writable: {err.strerror or err}") from err
+    if not existed:
+        path.unlink()
     return path
 
 
@@ -143,19 +148,32 @@ def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
                       f"stresses follow single grains; use n_bins <= {most}", ResolutionWarning, stacklevel=4)
 
 
+def pulse_call(column, kinds, amplitudes, options: dict) -> int:
+    """:func:`pulse_options` of a call of :func:`jaxwave.pulse` with these
+    keyword ``options`` (the others at their defaults); returns the steps."""
+    from .pulse import pulse
+    names = ("period", "duration", "dt", "record_every", "n_bins", "precision", "material", "n_periods",
+             "shear_depth")
+    defaults = {name: p.default for name, p in inspect.signature(pulse).parameters.items() if name in names}
+    return pulse_options(column, kinds, amplitudes, **{**defaults, **{k: options[k] for k in names if k in options}})
+
+
 def pulse_options(column, kinds, amplitudes, *, period, duration, dt, record_every, n_bins, precision, material,
-                  n_periods, shear_depth, highest_bin: int, bins_used: str) -> int:
+                  n_periods, shear_depth) -> int:
     """Check the arguments of :func:`jaxwave.pulse` for every kind and
     amplitude before any run; returns the number of steps."""
     from .drive import KINDS, validate_drive    # drive builds on scene, which uses these checks
+    from .pulse import WINDOW
+    lo, hi = WINDOW
     for kind in kinds:
         one_of("kind", kind, KINDS)
     for a in amplitudes:
-        number("amplitude", a, "m (m/s for a compression)")
+        number("amplitude", a, "m, or m/s for a compression")
     period, dt = positive("period", period, "s"), positive("dt", dt, "s")
     duration = positive("duration", duration, "s")
     record_every = positive_int("record_every", record_every)
-    n_bins_for_window(n_bins, highest_bin, bins_used)
+    n_bins_for_window(n_bins, hi, f"the wave speed is measured between bins {hi} and {lo} and the induced "
+                      f"pressure over bins {lo}..{hi}")
     one_of("precision", precision, PRECISIONS)
     material_or_none(material)
     if not isinstance(n_periods, (numbers.Integral, np.integer)) or isinstance(n_periods, bool):

@@ -4,14 +4,79 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
+
+# A value that starts like a number (-1e-3, -.5, -2): never an option name.
+NEGATIVE_NUMBER = re.compile(r"^-\.?\d")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``jaxwave CMD: error: argument --x: ...``, exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _choices(*allowed):
+    """An argparse type: a comma-separated list of ``allowed`` values."""
+    def parse(text):
+        items = [item.strip() for item in text.split(",")]
+        bad = [item for item in items if item not in allowed]
+        if bad:
+            raise argparse.ArgumentTypeError(f"invalid choice {bad[0]!r} (choose from {', '.join(allowed)})")
+        return items
+    return parse
+
+
+def _numbers(text):
+    """An argparse type: a comma-separated list of finite numbers > 0."""
+    return [_positive(float)(item) for item in text.split(",")]
+
+
+def _positive(kind):
+    """An argparse type: a number of ``kind`` (int or float) > 0."""
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}") from None
+        if not 0 < value < float("inf"):
+            raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
+        return value
+    parse.__name__ = f"positive {kind.__name__}"
+    return parse
+
+
+def _joined_negatives(argv):
+    """``--opt -1e-3`` as ``--opt=-1e-3`` (argparse takes "-1e-3" for an option)."""
+    out = []
+    for token in argv:
+        if out and NEGATIVE_NUMBER.match(token) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
+def _one_line(error, parser) -> str:
+    """An error's message, led by the option it is about (``argument --record-every: record_every ...``)."""
+    message = str(error).splitlines()[0] if str(error) else type(error).__name__
+    word = re.match(r"[a-z_]+", message)
+    if word:
+        for action in parser._actions:
+            if action.option_strings and action.dest in (word.group(), word.group() + "s"):
+                return f"argument {action.option_strings[0]}: {message}"
+    return message
 
 
 def _prepare(args):
     from .column import RADII
     from .io import save_column
     from .prepare import prepare_column
+    from .checks import writable_table
+    writable_table(args.out, "--out")
     r_min, r_max = args.r_min if args.r_min else RADII[0], args.r_max if args.r_max else RADII[1]
     column = prepare_column(args.pressure, height=args.height, radii=args.radii, r_min=r_min, r_max=r_max,
                             fraction=args.fraction, seed=args.seed, checkpoint=args.checkpoint)
@@ -26,8 +91,13 @@ def _info(args):
 
 
 def _pulse(args):
+    from .checks import writable_table
     from .plot import plot_energies, plot_envelopes
     from .pulse import pulse
+    if args.json not in (None, "-"):
+        writable_table(args.json, "--json")
+    if args.plots:
+        Path(args.plots).mkdir(parents=True, exist_ok=True)
     res = pulse(args.column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
                 dt=args.dt, record_every=args.record_every, n_periods=args.n_periods, precision=args.precision,
                 progress=True)
@@ -73,18 +143,16 @@ def _sweep(args):
     from .sweep import sweep
     args.out.mkdir(parents=True, exist_ok=True)
     table = args.out / "sweep.csv"
-    columns = (_columns_at([float(p) for p in args.pressures.split(",")], args.out) if args.pressures
-               else args.columns.split(","))
-    rows = sweep(columns, [float(a) for a in args.amplitudes.split(",")], args.kinds.split(","),
-                 table=table, batch_size=args.batch_size, duration=args.duration, dt=args.dt,
-                 precision=args.precision)
+    columns = _columns_at(args.pressures, args.out) if args.pressures else args.columns.split(",")
+    rows = sweep(columns, args.amplitudes, args.kinds, table=table, batch_size=args.batch_size,
+                 duration=args.duration, dt=args.dt, precision=args.precision)
     print(f"{len(rows)} pulses in {table}")
 
 
 def _compression(args):
     from .compression import compression_study, report
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = compression_study(args.columns.split(","), [float(u) for u in args.speeds.split(",")],
+    rows = compression_study(args.columns.split(","), args.speeds,
                              table=args.out / "compression.csv", dt=args.dt, precision=args.precision)
     summary = report(rows, args.out)
     (args.out / "compression.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -97,19 +165,16 @@ def _invert(args):
 
     from inverse.material import invert_material, parameter_name, read_targets
     from .seeds import load_column
-    try:
-        targets = read_targets(args.targets, args.column)
-        column = args.column or targets[0].column
-        initial = load_column(column).material
-        for item in args.initial.split(",") if args.initial else []:
-            name, _, value = item.partition("=")
-            initial = dataclasses.replace(initial, **{parameter_name(name.strip()): float(value)})
-        bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
-        result = invert_material(column, targets, tuple(args.params.split(",")), initial, steps=args.steps,
-                                 bins=bins, noise=args.noise, progress=args.json != "-", duration=args.duration,
-                                 dt=args.dt, n_bins=args.n_bins)
-    except ValueError as error:
-        sys.exit(f"jaxwave invert: error: {error}")
+    targets = read_targets(args.targets, args.column)
+    column = args.column or targets[0].column
+    initial = load_column(column).material
+    for item in args.initial.split(",") if args.initial else []:
+        name, _, value = item.partition("=")
+        initial = dataclasses.replace(initial, **{parameter_name(name.strip()): float(value)})
+    bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
+    result = invert_material(column, targets, tuple(args.params.split(",")), initial, steps=args.steps,
+                             bins=bins, noise=args.noise, progress=args.json != "-", duration=args.duration,
+                             dt=args.dt, n_bins=args.n_bins)
     text = json.dumps(result.to_dict(), indent=2)
     if args.json == "-":
         print(text)
@@ -141,18 +206,18 @@ def _fit(args):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="jaxwave", description=__doc__)
+    parser = _Parser(prog="jaxwave", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="the paper in miniature on the shipped columns (Figs. 2-7, table, fits)")
     demo.add_argument("--out", type=Path, default=Path("jaxwave-demo"), help="output folder")
 
     prep = sub.add_parser("prepare", help="prepare a column at a confining pressure (paper §2.1)")
-    prep.add_argument("--pressure", type=float, required=True, help="confining pressure P_c, Pa (0.1-1e6)")
+    prep.add_argument("--pressure", type=_positive(float), required=True, help="confining pressure P_c, Pa (0.1-1e6)")
     prep.add_argument("--seed", type=int, default=0)
-    prep.add_argument("--height", type=float, default=1.82, help="packed bed height, m (sets N)")
+    prep.add_argument("--height", type=_positive(float), default=1.82, help="packed bed height, m (sets N)")
     prep.add_argument("--radii", choices=("uniform", "mono", "bi"), default="uniform")
-    prep.add_argument("--r-min", type=float, default=None, help="m (default 0.01)")
-    prep.add_argument("--r-max", type=float, default=None, help="m (default 0.015)")
+    prep.add_argument("--r-min", type=_positive(float), default=None, help="m (default 0.01)")
+    prep.add_argument("--r-max", type=_positive(float), default=None, help="m (default 0.015)")
     prep.add_argument("--fraction", type=float, default=0.5, help="bidisperse: number fraction of r_min")
     prep.add_argument("--checkpoint", type=Path, default=None, help="resume file (.npz)")
     prep.add_argument("--out", type=Path, required=True, help="column file (.npz)")
@@ -163,35 +228,37 @@ def main(argv=None):
     pul = sub.add_parser("pulse", help="send a P or S pulse (or a constant-speed compression) into a column")
     pul.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
     pul.add_argument("--kind", choices=("P", "S", "compression"), default="P")
-    pul.add_argument("--amplitude", type=float, default=1e-3, help="m (piston speed m/s for compression)")
-    pul.add_argument("--period", type=float, default=42e-6, help="s")
-    pul.add_argument("--n-periods", type=int, default=1, help="> 1: a continuous sine input")
-    pul.add_argument("--duration", type=float, default=4e-3, help="s")
-    pul.add_argument("--dt", type=float, default=1e-6, help="s")
-    pul.add_argument("--record-every", type=int, default=4)
+    pul.add_argument("--amplitude", type=_positive(float), default=1e-3, help="m (piston speed m/s for compression)")
+    pul.add_argument("--period", type=_positive(float), default=42e-6, help="s")
+    pul.add_argument("--n-periods", type=_positive(int), default=1, help="> 1: a continuous sine input")
+    pul.add_argument("--duration", type=_positive(float), default=4e-3, help="s")
+    pul.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
+    pul.add_argument("--record-every", type=_positive(int), default=4)
     pul.add_argument("--precision", choices=("f64", "f32"), default="f64")
     pul.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
     pul.add_argument("--plots", default=None, help="folder for the energy and envelope figures")
 
     swp = sub.add_parser("sweep", help="every (column, amplitude, kind) pulse, batched, into OUT/sweep.csv")
-    swp.add_argument("--pressures", default=None,
+    swp.add_argument("--pressures", type=_numbers, default=None,
                      help="P_c values, Pa, comma-separated (shipped seeds, or prepared from the next higher one)")
     swp.add_argument("--columns", default="seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
                      help="comma-separated shipped names or files (when --pressures is not given)")
-    swp.add_argument("--amplitudes", default="1e-5,5e-5,1e-4,5e-4,1e-3,2e-3,5e-3,1e-2", help="m, comma-separated")
-    swp.add_argument("--kinds", default="P,S")
-    swp.add_argument("--duration", type=float, default=8e-3, help="s")
-    swp.add_argument("--dt", type=float, default=1e-6, help="s")
+    swp.add_argument("--amplitudes", type=_numbers, default="1e-5,5e-5,1e-4,5e-4,1e-3,2e-3,5e-3,1e-2",
+                     help="m, comma-separated")
+    swp.add_argument("--kinds", type=_choices("P", "S", "compression"), default="P,S",
+                     help="comma-separated: P, S, compression")
+    swp.add_argument("--duration", type=_positive(float), default=8e-3, help="s")
+    swp.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
     swp.add_argument("--precision", choices=("f64", "f32"), default="f64")
-    swp.add_argument("--batch-size", type=int, default=None,
+    swp.add_argument("--batch-size", type=_positive(int), default=None,
                      help="pulses per batched program (default 1 on CPU, where it is faster; 16 on accelerators)")
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
 
     com = sub.add_parser("compression", help="constant-velocity compression fronts vs P_c (paper Fig. 2)")
     com.add_argument("--columns", default="seed-0.1Pa,seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
                      help="comma-separated shipped names or files")
-    com.add_argument("--speeds", default="0.1,1,10", help="piston speeds u, m/s, comma-separated")
-    com.add_argument("--dt", type=float, default=1e-6, help="s")
+    com.add_argument("--speeds", type=_numbers, default="0.1,1,10", help="piston speeds u, m/s, comma-separated")
+    com.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
     com.add_argument("--precision", choices=("f64", "f32"), default="f64")
     com.add_argument("--out", type=Path, default=Path("jaxwave-compression"))
 
@@ -201,11 +268,11 @@ def main(argv=None):
     inv.add_argument("--column", default=None, help="column of targets without one (shipped name or file)")
     inv.add_argument("--initial", default=None, help="start values, e.g. E=5e9,mu=0.3 (default: the column's)")
     inv.add_argument("--bins", default="16,7", help="the speed's two bins, or 'fit'")
-    inv.add_argument("--steps", type=int, default=30)
-    inv.add_argument("--noise", type=float, default=None, help="relative 1-sigma of the targets")
-    inv.add_argument("--duration", type=float, default=4e-3, help="s")
-    inv.add_argument("--dt", type=float, default=1e-6, help="s")
-    inv.add_argument("--n-bins", type=int, default=25)
+    inv.add_argument("--steps", type=_positive(int), default=30)
+    inv.add_argument("--noise", type=_positive(float), default=None, help="relative 1-sigma of the targets")
+    inv.add_argument("--duration", type=_positive(float), default=4e-3, help="s")
+    inv.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
+    inv.add_argument("--n-bins", type=_positive(int), default=25)
     inv.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
 
     fit = sub.add_parser("fit", help="fit v = a P^b to a sweep table")
@@ -216,13 +283,19 @@ def main(argv=None):
     fit.add_argument("--shared", action="store_true", help="with --by: also one exponent shared by all")
     fit.add_argument("--json", default=None, help="write the fit as JSON to FILE, or '-' for stdout")
 
-    args = parser.parse_args(argv)
-    if args.command == "demo":
-        from .demo import main as demo_main
-        demo_main(args.out)
-    else:
-        {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "compression": _compression,
-         "invert": _invert, "fit": _fit}[args.command](args)
+    args = parser.parse_args(_joined_negatives(sys.argv[1:] if argv is None else list(argv)))
+    command = sub.choices[args.command]
+    try:
+        if args.command == "demo":
+            from .demo import main as demo_main
+            demo_main(args.out)
+        else:
+            {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "compression": _compression,
+             "invert": _invert, "fit": _fit}[args.command](args)
+    except (ValueError, OSError) as error:      # input errors: one line, exit 2
+        command.exit(2, f"{command.prog}: error: {_one_line(error, command)}\n")
+    except RuntimeError as error:               # SimulationError, PreparationInterrupted: one line, exit 1
+        command.exit(1, f"{command.prog}: error: {_one_line(error, command)}\n")
 
 
 if __name__ == "__main__":

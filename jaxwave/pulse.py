@@ -27,8 +27,9 @@ import warnings
 
 import numpy as np
 
+from . import checks
 from .column import Column, _hertz_overlap
-from .drive import PERIOD, pulse_scene, validate_drive
+from .drive import PERIOD, pulse_scene
 from .material import Material, effective_modulus, hertz_collision_time
 from .observe import Bins, BinSpec, bin_index
 from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
@@ -234,13 +235,12 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
     from .seeds import load_column
     if not isinstance(column, Column):
         column = load_column(column)
-    amplitudes = [float(a) for a in np.atleast_1d(amplitudes)]
-    for amplitude in amplitudes:
-        validate_drive(kind, amplitude, period, dt, n_periods)
-    if not duration > 0:
-        raise ValueError(f"duration must be > 0 s, got {duration}")
+    amplitudes = list(np.atleast_1d(amplitudes))
+    n_steps = checks.pulse_options(column, [kind], amplitudes, period=period, duration=duration, dt=dt,
+                                   record_every=record_every, n_bins=n_bins, precision=precision,
+                                   material=material, n_periods=n_periods, shear_depth=shear_depth)
+    amplitudes = [float(a) for a in amplitudes]
     check_precision(column, precision, material)
-    n_steps = int(round(duration / dt / record_every)) * record_every
     material = column.material if material is None else material
     scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth, dt) for a in amplitudes]
     fastest = drive_speed(kind, max(amplitudes), period)

@@ -5,55 +5,152 @@ Pulses of one kind on one column run as one ``vmap``-batched, device-sharded
 program (:func:`jaxwave.pulse.pulses`), ``batch_size`` at a time. Each
 finished batch is appended to the CSV table (if ``table`` is given) before
 the next starts; rerunning the same call skips the rows already there.
+
+A row is identified by (column, kind, amplitude, member) and records every
+setting that changes its result (``SETTINGS``). A table row with the same
+identity but other settings is refused with a message (never mixed in); a
+setting missing from an older table reads as its default. A last line cut
+short by an interrupted write is dropped with a warning, and run again.
 """
 
 from __future__ import annotations
 
 import csv
+import inspect
+import io
+import os
+import warnings
 from pathlib import Path
 
 import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+from . import checks
 from .column import Column
-from .pulse import pulses
+from .pulse import pulse, pulses
 
-COLUMNS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit",
+RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit",
            "induced_pressure", "induced_pressure_piston", "stable_pressure", "n_particles", "n_steps", "seconds",
            "arrival_times")
+# Settings that change a row's result; "binning" and "member" read their
+# defaults ("eulerian", 0) until jaxwave.pulse takes them.
+FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
+INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
+TEXT_SETTINGS = ("precision", "material", "binning")
+SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision", "material", "n_bins", "binning",
+            "friction", "shear_depth", "member")
+COLUMNS = RESULTS + SETTINGS
+TEXT = ("column", "kind") + TEXT_SETTINGS
+FALLBACK_DEFAULTS = {"binning": "eulerian", "member": 0}
+PER_PULSE = ("column", "kind", "amplitude", "progress")    # pulse arguments the sweep sets itself
 
 
-def result_row(name: str, res) -> dict:
-    """The table row of one pulse on the column called ``name``."""
+class TornRowWarning(UserWarning):
+    """A table's last line was cut short (an interrupted write) and is dropped."""
+
+
+def result_row(name: str, res, settings: dict | None = None) -> dict:
+    """The table row of one pulse on the column called ``name``, with its
+    ``settings`` (default: read from the result)."""
     s = res.summary()
-    row = {key: s.get(key) for key in COLUMNS if key in s}
+    row = {key: s.get(key) for key in RESULTS if key in s}
     row.update(column=name, seconds=s["wall_seconds"], arrival_times=res.arrival_times())
+    row.update(settings if settings is not None else result_settings(res))
     return row
 
 
+def result_settings(res) -> dict:
+    """The ``SETTINGS`` of a finished pulse result."""
+    options = dict(duration=float(res.time[-1]), dt=float(res.time[-1]) / res.n_steps, period=res.period,
+                   n_periods=res.n_periods, record_every=res.n_steps // (len(res.time) - 1), n_bins=res.n_bins,
+                   precision="f32" if res.bins.tke.dtype == np.float32 else "f64", material=res.material)
+    return pulse_settings(res.column, options)
+
+
+def pulse_settings(column: Column, options: dict) -> dict:
+    """The ``SETTINGS`` of pulses on ``column`` with these :func:`jaxwave.pulse` options."""
+    defaults = {name: p.default for name, p in inspect.signature(pulse).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    value = {**FALLBACK_DEFAULTS, **defaults, **options}
+    material = column.material if value["material"] is None else value["material"]
+    value.update(material=material_text(material), friction=float(material.friction))
+    return {key: value[key] for key in SETTINGS}
+
+
+def material_text(material) -> str:
+    """A material as one table cell (every field, exactly)."""
+    return " ".join(f"{f}={getattr(material, f)!r}" if f == "damping" else f"{f}={float(getattr(material, f))!r}"
+                    for f in ("youngs_modulus", "poisson_ratio", "density", "friction", "damping",
+                              "damping_coefficient", "tangential_damping"))
+
+
+def setting_text(key: str, value) -> str:
+    """One setting as the text compared on resume (None and NaN read as "")."""
+    if value is None or value == "" or (isinstance(value, float) and np.isnan(value)):
+        return ""
+    if key in INT_SETTINGS:
+        return str(int(value))
+    return repr(float(value)) if key in FLOAT_SETTINGS else str(value)
+
+
 def read_table(path) -> list[dict]:
-    """The rows of a sweep table (numbers as floats, arrival_times as an array)."""
+    """The rows of a sweep table (numbers as floats, arrival_times as an
+    array, missing settings as ""); a torn last line is dropped with a
+    :class:`TornRowWarning`."""
+    return _read(path)[0]
+
+
+def _read(path) -> tuple[list[dict], int]:
+    """(rows, the byte length of the table's intact lines)."""
+    path = Path(path)
+    data = path.read_bytes()
+    intact = len(data) if data.endswith(b"\n") else data.rfind(b"\n") + 1
+    lines = data[:intact].decode().splitlines()
+    if intact < len(data):
+        what = f"row {len(lines)}" if lines else "the header"
+        warnings.warn(f"{path}: dropped {what}, its last line, cut short by an interrupted write: "
+                      f"{data[intact:intact + 60].decode(errors='replace')!r}...", TornRowWarning, stacklevel=3)
+    if not lines:
+        return [], 0
+    reader = csv.DictReader(lines)
     rows = []
-    with open(path, newline="") as f:
-        for raw in csv.DictReader(f):
-            row = {}
-            for key, value in raw.items():
-                if key in ("column", "kind"):
-                    row[key] = value
-                elif key == "arrival_times":
-                    row[key] = np.array([float(v) for v in value.split()])
-                else:
-                    row[key] = float(value) if value not in ("", "None") else float("nan")
-            row["n_particles"], row["n_steps"] = int(row["n_particles"]), int(row["n_steps"])
-            rows.append(row)
-    return rows
+    for number, raw in enumerate(reader, start=1):
+        if None in raw or None in raw.values():
+            raise ValueError(f"{path}: row {number} has {len(raw) - (None in raw)} cells, the header "
+                             f"{len(reader.fieldnames)}: not a sweep table, or edited by hand")
+        rows.append(_parse_row(path, number, raw))
+    return rows, intact
+
+
+def _parse_row(path, number: int, raw: dict) -> dict:
+    row = {}
+    try:
+        for key, value in raw.items():
+            if key in TEXT:
+                row[key] = value
+            elif key == "arrival_times":
+                row[key] = np.array([float(v) for v in value.split()])
+            else:
+                row[key] = float(value) if value not in ("", "None") else float("nan")
+        row["n_particles"], row["n_steps"] = int(row["n_particles"]), int(row["n_steps"])
+    except (KeyError, ValueError) as err:
+        raise ValueError(f"{path}: row {number} is not a sweep row ({err})") from err
+    return row
 
 
 def as_structured(rows: list[dict]) -> np.ndarray:
     """The table as a numpy structured array (arrival times left out)."""
-    fields = [(k, "U32" if k in ("column", "kind") else "f8") for k in COLUMNS if k != "arrival_times"]
-    return np.array([tuple(r[k] if r[k] is not None else np.nan for k, _ in fields) for r in rows], dtype=fields)
+    def cell(row, key):
+        value = row.get(key)
+        if key in TEXT:
+            return "" if value is None else str(value)
+        return np.nan if value is None or value == "" else float(value)
+
+    keys = [k for k in COLUMNS if k != "arrival_times"]
+    width = max([len(cell(r, k)) for r in rows for k in TEXT if k in keys] + [1])
+    fields = [(k, f"U{width}" if k in TEXT else "f8") for k in keys]
+    return np.array([tuple(cell(r, k) for k, _ in fields) for r in rows], dtype=fields)
 
 
 def named_columns(columns) -> list[tuple[str, Column]]:
@@ -70,25 +167,37 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
           progress: bool = True, **pulse_options) -> list[dict]:
     """Run every (column, amplitude, kind) pulse; returns the table rows.
 
+    Every argument is checked before the first pulse runs.
+
     Args:
       columns: shipped names, file paths or :class:`Column` objects.
       amplitudes: m (piston speeds in m/s for "compression").
       kinds: "P", "S", "compression".
       table: CSV path: rows are appended as batches finish; existing rows
-        (same column, kind and amplitude) are not run again.
+        (same column, kind, amplitude and settings) are not run again, and a
+        row of the same column, kind and amplitude made with other settings
+        is a ``ValueError`` (module docstring).
       batch_size: pulses per batched program (memory grows with it); default
         1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
         16 on accelerators.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
     """
+    kinds, amplitudes = list(kinds), list(amplitudes)
+    if batch_size is not None:
+        checks.positive_int("batch_size", batch_size)
+    allowed = [name for name in inspect.signature(pulse).parameters if name not in PER_PULSE]
+    unknown = sorted(set(pulse_options) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown pulse option {unknown[0]!r}; valid: {', '.join(allowed)}")
+    named = named_columns(columns)
+    for _, column in named:
+        checks.pulse_call(column, kinds, amplitudes, pulse_options)
+    amplitudes = [float(a) for a in amplitudes]
     if batch_size is None:
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
-    named = named_columns(columns)
-    amplitudes = [float(a) for a in amplitudes]
-    done = {}
-    if table is not None and Path(table).exists():
-        for row in read_table(table):
-            done[(row["column"], row["kind"], row["amplitude"])] = row
+    settings = {name: pulse_settings(column, pulse_options) for name, column in named}
+    defaults = {name: pulse_settings(column, {}) for name, column in named}
+    done = _resume(table, settings, defaults) if table is not None else {}
     todo = [(name, column, kind, [a for a in amplitudes if (name, kind, a) not in done])
             for name, column in named for kind in kinds]
     bar = tqdm(total=len(named) * len(kinds) * len(amplitudes), initial=len(done), unit="pulse",
@@ -97,7 +206,7 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         for start in range(0, len(missing), batch_size):
             batch = missing[start:start + batch_size]
             results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
-            rows = [result_row(name, res) for res in results]
+            rows = [result_row(name, res, settings[name]) for res in results]
             for row in rows:
                 done[(name, kind, row["amplitude"])] = row
             if table is not None:
@@ -110,18 +219,57 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
                                                                                          r["amplitude"])])
 
 
+def _resume(table, settings: dict, defaults: dict) -> dict:
+    """The rows of ``table`` made with ``settings`` (per column name; a
+    setting the table lacks reads as in ``defaults``), by (column, kind,
+    amplitude); the table is made ready to append to (torn last line cut
+    off, header brought up to ``COLUMNS``)."""
+    table = checks.writable_table(table)
+    if not table.exists():
+        return {}
+    rows, intact = _read(table)
+    if intact < table.stat().st_size or (rows and set(rows[0]) != set(COLUMNS)):
+        write_table(table, rows)
+    done = {}
+    for number, row in enumerate(rows, start=1):
+        if row["column"] not in settings:
+            continue
+        wanted, default = settings[row["column"]], defaults[row["column"]]
+        got = {key: setting_text(key, row.get(key, "")) or setting_text(key, default[key]) for key in SETTINGS}
+        if got["member"] != setting_text("member", wanted["member"]):
+            continue
+        differ = [key for key in SETTINGS if got[key] != setting_text(key, wanted[key])]
+        if differ:
+            raise ValueError(
+                f"{table}: row {number} ({row['column']}, {row['kind']}, amplitude {row['amplitude']:g}) was made with "
+                + ", ".join(f"{k}={got[k] or 'default'}" for k in differ) + "; this sweep asks "
+                + ", ".join(f"{k}={setting_text(k, wanted[k]) or 'default'}" for k in differ)
+                + ": a table resumes only rows of the same settings; write to another table or remove that row")
+        done[(row["column"], row["kind"], row["amplitude"])] = row
+    return done
+
+
 def write_table(path, rows):
-    """Write sweep rows as a new CSV table."""
-    Path(path).unlink(missing_ok=True)
-    _append(path, rows)
+    """Write sweep rows as a new CSV table (replacing ``path`` in one step)."""
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    partial.unlink(missing_ok=True)
+    _append(partial, rows)
+    os.replace(partial, path)
 
 
 def _append(path, rows):
+    """Append ``rows`` (and the header, to a new file) in one write, flushed to disk."""
     path = Path(path)
-    new = not path.exists()
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=COLUMNS)
+    if not path.exists() or path.stat().st_size == 0:
+        writer.writeheader()
+    for row in rows:
+        cells = {key: setting_text(key, row.get(key)) for key in SETTINGS}
+        times = " ".join(repr(float(t)) for t in row["arrival_times"])
+        writer.writerow({**{k: row.get(k) for k in RESULTS}, **cells, "arrival_times": times})
     with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS)
-        if new:
-            writer.writeheader()
-        for row in rows:
-            writer.writerow({**row, "arrival_times": " ".join(repr(float(t)) for t in row["arrival_times"])})
+        f.write(text.getvalue())
+        f.flush()
+        os.fsync(f.fileno())

@@ -24,3 +24,19 @@ def jittered_lattice(shape=(5, 8, 5), spacing=0.024, radius_range=(0.0115, 0.012
 @pytest.fixture
 def material():
     return jw.Material(**LL)
+
+
+def unmeasured_column(n_layers=60, radius=0.01):
+    """A column of 3 x 3 touching vertical chains under piston spheres, built
+    in numpy with no run (pressures unmeasured, NaN): for input checks."""
+    across = (np.arange(3) + 0.5) * 2.2 * radius
+    xs, zs = (v.reshape(-1) for v in np.meshgrid(across, across, indexing="ij"))
+    y = radius + 2 * radius * np.arange(n_layers)
+    grains = np.stack([np.repeat(xs, n_layers), np.tile(y, 9), np.repeat(zs, n_layers)], -1)
+    piston = np.stack([xs, np.full(9, y[-1] + 1.25 * radius), zs], -1)
+    nan = float("nan")
+    return jw.Column(position=np.concatenate([grains, piston]), radius=np.r_[np.full(len(grains), radius),
+                     np.full(9, radius / 4)], group=np.r_[np.zeros(len(grains), int), np.ones(9, int)],
+                     width=6.6 * radius, confining_pressure=1000.0, wall_pressure=nan, piston_pressure=nan,
+                     packing_fraction=nan, bed_height=float(y[-1] + radius), coordination=nan, residual_force=nan,
+                     material=jw.Material(**LL), seed=0)

@@ -12,7 +12,7 @@ import pytest
 import jaxwave as jw
 from jaxwave.column import chain_column
 from jaxwave.pulse import pulses
-from jaxwave.sweep import as_structured, read_table
+from jaxwave.sweep import TornRowWarning, as_structured, read_table
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +65,121 @@ def test_sharding_over_two_cpu_devices_gives_the_same_table(chains, tmp_path):
     sharded = [float(v) for v in out.stdout.strip().splitlines()[-1].strip("[]").split(",")]
     local = [p.wave_speed_fit() for p in pulses(chains, "P", [3e-6, 1e-5, 3e-5], **OPTIONS)]
     np.testing.assert_allclose(sharded, local, rtol=1e-12)
+
+
+class FakePulse:
+    """What a sweep reads from a pulse result, without a run."""
+
+    def __init__(self, kind, amplitude):
+        self.kind, self.amplitude = kind, amplitude
+
+    def summary(self):
+        return dict(kind=self.kind, amplitude=self.amplitude, confining_pressure=1000.0, wave_speed=100.0,
+                    wave_speed_fit=101.0 + self.amplitude, induced_pressure=1.0, induced_pressure_piston=2.0,
+                    stable_pressure=1001.0, n_particles=549, n_steps=1000, wall_seconds=0.1)
+
+    def arrival_times(self):
+        return np.linspace(1e-4, 2e-3, 25) * (1 + self.amplitude)
+
+
+@pytest.fixture
+def fake_pulses(monkeypatch):
+    """The sweep module's pulses replaced by FakePulse; returns the list of (kind, amplitudes) run."""
+    calls = []
+    sweep_module = importlib.import_module("jaxwave.sweep")
+
+    def fake(column, kind, amplitudes, **options):
+        calls.append((kind, list(amplitudes)))
+        return [FakePulse(kind, a) for a in amplitudes]
+    monkeypatch.setattr(sweep_module, "pulses", fake)
+    return calls
+
+
+@pytest.fixture(scope="module")
+def stub():
+    from conftest import unmeasured_column
+    return unmeasured_column()
+
+
+def test_resume_refuses_rows_made_with_other_settings(stub, tmp_path, fake_pulses):
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5, 3e-5], ["P"], table=table, progress=False, duration=8e-3)
+    jw.sweep([stub], [1e-5, 3e-5], ["P"], table=table, progress=False, duration=8e-3)
+    assert fake_pulses == [("P", [1e-5]), ("P", [3e-5])]           # the second sweep reran nothing
+    with pytest.raises(ValueError, match=r"sweep.csv: row 1 \(P_c=1000, P, amplitude 1e-05\) was made with "
+                                         r"duration=0.008, dt=1e-06; this sweep asks duration=0.0003, dt=2e-06"):
+        jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=3e-4, dt=2e-6)
+    for options, setting in [(dict(period=50e-6), "period"), (dict(record_every=2), "record_every"),
+                             (dict(precision="f32"), "precision"), (dict(n_bins=30), "n_bins"),
+                             (dict(shear_depth=0.05), "shear_depth"), (dict(n_periods=2), "n_periods"),
+                             (dict(material=jw.Material(2.1e10, 0.25, 3200.0, friction=0.5)), "material")]:
+        with pytest.raises(ValueError, match=f"was made with {setting}="):
+            jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3, **options)
+    assert len(fake_pulses) == 2 and len(read_table(table)) == 2
+
+
+def test_settings_missing_from_an_older_table_read_as_the_defaults(stub, tmp_path, fake_pulses):
+    from jaxwave.sweep import RESULTS, SETTINGS
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5], ["P"], table=table, progress=False)
+    header, row = (line.split(",") for line in table.read_text().splitlines())
+    keep = [i for i, key in enumerate(header) if key in RESULTS]
+    table.write_text("\n".join(",".join(cells[i] for i in keep) for cells in (header, row)) + "\n")
+    rows = jw.sweep([stub], [1e-5, 3e-5], ["P"], table=table, progress=False)
+    assert fake_pulses == [("P", [1e-5]), ("P", [3e-5])] and len(rows) == 2
+    assert table.read_text().splitlines()[0].split(",") == list(RESULTS + SETTINGS)
+    with pytest.raises(ValueError, match="was made with duration=0.004"):
+        jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3)
+
+
+def test_a_torn_last_line_is_dropped_with_a_warning_and_rerun(stub, tmp_path, fake_pulses):
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+    text = table.read_bytes()
+    table.write_bytes(text[:-40])                                  # cut inside the last row's arrival times
+    with pytest.warns(TornRowWarning, match=r"sweep.csv: dropped row 3, its last line, cut short by an interrupted write"):
+        assert len(read_table(table)) == 2
+    with pytest.warns(UserWarning, match="dropped row 3"):
+        rows = jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+    assert fake_pulses[-1] == ("P", [3e-5]) and len(rows) == 3
+    assert table.read_bytes() == text                              # rewritten intact, row 3 once
+
+
+FAULT_SCRIPT = """
+import importlib, sys, numpy as np
+sys.path.insert(0, {tests!r})
+import jaxwave as jw
+from conftest import unmeasured_column
+from test_sweep import FakePulse
+sweep_module = importlib.import_module("jaxwave.sweep")
+sweep_module.pulses = lambda column, kind, amplitudes, **o: [FakePulse(kind, a) for a in amplitudes]
+print("ready", flush=True)
+jw.sweep([unmeasured_column()], {amplitudes!r}, ["P", "S"], table={table!r}, progress=False)
+"""
+
+
+def test_a_sweep_killed_while_writing_resumes_with_an_intact_table(stub, tmp_path, fake_pulses):
+    import signal
+    import time
+    table = tmp_path / "sweep.csv"
+    amplitudes = [float(a) for a in np.linspace(1e-5, 1e-2, 60)]
+    script = FAULT_SCRIPT.format(tests=os.path.dirname(__file__), amplitudes=amplitudes, table=str(table))
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    deadline = time.monotonic() + 60
+    while (not table.exists() or table.stat().st_size < 10_000) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert child.returncode == -signal.SIGKILL
+    written = len(table.read_text().splitlines()) - 1
+    assert 0 < written < 120                                       # killed mid-sweep
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)               # the torn line, if the kill tore one
+        rows = jw.sweep([stub], amplitudes, ["P", "S"], table=table, progress=False)
+    assert len(rows) == 120
+    table_rows = read_table(table)
+    keys = [(r["kind"], r["amplitude"]) for r in table_rows]
+    assert sorted(keys) == sorted((k, a) for k in ("P", "S") for a in amplitudes)      # each row once
+    assert all(len(r["arrival_times"]) == 25 for r in table_rows)

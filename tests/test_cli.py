@@ -1,0 +1,62 @@
+"""The command line: an input error is one line naming the argument and its valid values, exit 2."""
+
+import importlib
+
+import pytest
+
+from jaxwave.cli import _joined_negatives, main as cli
+
+
+@pytest.fixture
+def no_runs(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("a pulse ran before the input was checked")
+    for module, name in (("jaxwave.pulse", "run"), ("jaxwave.pulse", "run_batch"), ("jaxwave.sweep", "pulses")):
+        monkeypatch.setattr(importlib.import_module(module), name, refuse)
+
+
+def error_of(argv, capsys, code=2) -> str:
+    with pytest.raises(SystemExit) as stop:
+        cli(argv)
+    assert stop.value.code == code
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    return err.strip()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["sweep", "--kinds", "P,s"],
+     "jaxwave sweep: error: argument --kinds: invalid choice 's' (choose from P, S, compression)"),
+    (["sweep", "--amplitudes", "1e-3,x"], "argument --amplitudes: expected a float, got 'x'"),
+    (["pulse", "seed-1000Pa", "--record-every", "0"], "argument --record-every: must be > 0 and finite, got 0"),
+    (["pulse", "seed-1000Pa", "--amplitude", "-1e-3"], "argument --amplitude: must be > 0 and finite, got -1e-3"),
+    (["pulse", "seed-1000Pa", "--kind", "s"], "argument --kind: invalid choice: 's'"),
+    (["pulse", "seed-1000Pa", "--dt", "nan"], "argument --dt: must be > 0 and finite, got nan"),
+])
+def test_argument_errors_are_one_line(argv, message, capsys, no_runs):
+    assert message in error_of(argv, capsys)
+
+
+def test_library_errors_name_the_option(capsys, no_runs):
+    err = error_of(["pulse", "seed-1000Pa", "--n-periods", "1", "--duration", "1e-7"], capsys)
+    assert err.startswith("jaxwave pulse: error: argument --duration: duration must hold at least one record")
+    err = error_of(["pulse", "seed-1000Pa", "--period", "1e-6"], capsys)
+    assert "argument --period: period must be at least 10 dt" in err
+    assert "no column 'nonsense'" in error_of(["info", "nonsense"], capsys)
+
+
+def test_unwritable_outputs_fail_before_the_run(capsys, no_runs, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    err = error_of(["sweep", "--columns", "seed-1000Pa", "--amplitudes", "1e-5", "--out", str(blocker / "out")],
+                   capsys)
+    assert err.startswith("jaxwave sweep: error: [Errno 20] Not a directory")
+    err = error_of(["pulse", "seed-1000Pa", "--json", str(tmp_path / "missing" / "out.json")], capsys)
+    assert "--json" in err and "does not exist" in err
+
+
+def test_negative_numbers_parse_as_values():
+    assert _joined_negatives(["pulse", "c", "--amplitude", "-1e-3", "--dt", "1e-6"]) == [
+        "pulse", "c", "--amplitude=-1e-3", "--dt", "1e-6"]
+    assert _joined_negatives(["fit", "t.csv", "--shared", "--by", "kind"]) == ["fit", "t.csv", "--shared", "--by",
+                                                                                  "kind"]
