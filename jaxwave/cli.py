@@ -43,7 +43,7 @@ def _positive(kind):
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}") from None
         if not 0 < value < float("inf"):
-            raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
+            raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text.strip()}")
         return value
     parse.__name__ = f"positive {kind.__name__}"
     return parse
