@@ -150,6 +150,14 @@ def _groups_layout(scene: Scene, order):
     return group, prescribed
 
 
+def lateral_check(bounds):
+    """``position (N, 3) -> (N,) bool``: inside the x and z ``bounds`` of a free scene (always, if None)."""
+    if bounds is None:
+        return lambda position: True
+    (x_lo, x_hi), (z_lo, z_hi) = bounds
+    return lambda p: (p[:, 0] >= x_lo) & (p[:, 0] <= x_hi) & (p[:, 2] >= z_lo) & (p[:, 2] <= z_hi)
+
+
 _ENGINES: dict = {}
 
 
@@ -165,6 +173,7 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
     key = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
            float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
+           scene.lateral_bounds,
            float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
            material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
            capacity_multiplier)
@@ -212,6 +221,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         body_index[g] = b
     slab_mass_given = {g: scene.groups[g - 1].mass for g in slab_ids}
     gravity, gamma = float(scene.gravity), float(scene.background_damping)
+    inside_laterally = lateral_check(scene.lateral_bounds)
 
     def masses(material, p: Particles):
         m = material.density * p.volume
@@ -371,7 +381,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         # A NaN anywhere reaches y within a step (forces couple the axes); a
         # comparison with NaN is False, so one test catches both faults.
         y = position[:, 1]
-        bad = ~((y <= scene.height) & ((y >= 0) if terms.wall else True))
+        bad = ~((y <= scene.height) & ((y >= 0) if terms.wall else True) & inside_laterally(position))
         first = jnp.argmax(bad)
         kind = jnp.where(jnp.isnan(y[first]), ERROR_NAN, ERROR_ESCAPED)
         new_error = jnp.stack([state.step + 1, first, kind])

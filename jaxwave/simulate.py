@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from . import checks
 from .integrate import (DTYPES, ERROR_NAN, Engine, State, allocate_body_rows, allocate_neighbors,
                         make_engine)
 from .material import Material, hertz_collision_time
@@ -32,6 +33,11 @@ STEPS_PER_COLLISION = 10
 # above this overlap / R_eff (Hertz theory assumes small strains).
 RESOLVED_STEPS = 20
 HERTZ_STRAIN = 0.1
+# A conservative run (no drive, damping, friction, gravity or background
+# damping) warns when its total energy drifts by more than this fraction of
+# its largest value (mean of the last tenth of the records against the first;
+# a resolved collision at dt = t_c / 10 drifts by 2e-3).
+ENERGY_DRIFT = 1e-2
 
 
 class SimulationError(RuntimeError):
@@ -75,6 +81,7 @@ class RunResult:
     neighbor_path: str
     reallocations: int
     max_strain: np.ndarray | None = None    # (T,) largest overlap / R_eff of any contact at each record
+    warnings: tuple = ()                     # where the run left the model's validity (run_warnings)
 
     @property
     def total_energy(self) -> np.ndarray:
@@ -93,18 +100,20 @@ def check_timestep(scene: Scene, material: Material, dt: float, impact_speed: fl
     ``impact_speed`` (m/s) defaults to the largest of 1 m/s, twice the
     fastest initial grain and the free-fall speed over the scene height.
     """
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0 s, got {dt}")
+    dt = checks.positive("dt", dt, "s")
     grains = ~scene.rigid_member
     radius = scene.radius[grains] if grains.any() else scene.radius
+    closing = 2.0 * float(np.linalg.norm(scene.velocity, axis=1).max())
     if impact_speed is None:
-        impact_speed = max(1.0, 2.0 * float(np.linalg.norm(scene.velocity, axis=1).max()),
-                           float(np.sqrt(2.0 * scene.gravity * scene.height)))
+        impact_speed = max(1.0, closing, float(np.sqrt(2.0 * scene.gravity * scene.height)))
+    impact_speed = checks.positive("impact_speed", impact_speed, "m/s")
     t_c = float(hertz_collision_time(material, 2.0 * radius.min(), impact_speed))
     if dt > t_c / STEPS_PER_COLLISION:
         raise ValueError(
             f"dt must be <= t_c/{STEPS_PER_COLLISION} = {t_c / STEPS_PER_COLLISION:.3g} s (Hertz collision time "
             f"t_c = {t_c:.3g} s for d = {2 * radius.min():.3g} m at {impact_speed:.3g} m/s), got {dt}")
+    source = "twice the fastest initial grain speed" if closing >= impact_speed else "the impact speed"
+    checks.step_travel(float(radius.min()), max(impact_speed, closing), dt, source)
     return t_c
 
 
@@ -125,6 +134,30 @@ def diagnose(result: RunResult, material: Material, dt: float, diameter: float, 
             out.append(f"collisions at the peak speed {peak_speed:.3g} m/s last {steps:.1f} steps of {dt:.3g} s "
                        f"(fewer than {RESOLVED_STEPS}: under-resolved; reduce dt)")
     return out
+
+
+def run_warnings(result: RunResult, start: Scene, material: Material, dt: float) -> tuple[str, ...]:
+    """:func:`diagnose` at the fastest grain speed the records show (from
+    ``start``, the final state, trajectory, bin maxima), and, for a
+    conservative scene, total energy drifting beyond ``ENERGY_DRIFT``."""
+    speeds = [start.velocity, result.scene.velocity] + [v for v in (result.velocity,) if v is not None]
+    peak = max(float(np.linalg.norm(v, axis=-1).max()) for v in speeds)
+    if result.bins is not None:
+        peak = max(peak, float(np.linalg.norm(result.bins.vmax, axis=-1).max()))
+    grains = ~start.rigid_member
+    radius = start.radius[grains] if grains.any() else start.radius
+    out = diagnose(result, material, dt, 2 * float(radius.min()), peak)
+    conservative = not (start.groups or start.gravity or start.background_damping or start.minimize
+                        or material.damping is not None or material.frictional)
+    energy = result.total_energy
+    k = max(1, len(energy) // 10)
+    scale = float(np.max(np.abs(energy)))
+    drift = abs(float(np.mean(energy[-k:]) - np.mean(energy[:k]))) / scale if scale > 0 else 0.0
+    if conservative and drift > ENERGY_DRIFT:
+        out.append(f"total energy drifted by {drift:.3g} of its largest value in a scene that conserves it "
+                   f"(no drive, damping, friction or gravity; tolerance {ENERGY_DRIFT}): collisions are "
+                   "under-resolved or grains passed through each other; reduce dt")
+    return tuple(out)
 
 
 def _chunk_plan(n_records: int, records_per_chunk: int):
@@ -248,7 +281,8 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     jax.block_until_ready(state.position)
     wall = _time.perf_counter() - start
     _keep_rows(engine, state, particles)
-    return _result(engine, scene, state, records, n_steps, wall, reallocations)
+    result = _result(engine, scene, state, records, n_steps, wall, reallocations)
+    return dataclasses.replace(result, warnings=run_warnings(result, scene, material, dt))
 
 
 def _keep_rows(engine: Engine, state: State, particles):
@@ -272,6 +306,9 @@ def _raise_on_error(state: State, engine: Engine, scene: Scene):
     what = "a non-finite position or velocity" if kind == ERROR_NAN else "left the domain"
     where = (f"y must stay in [0, {scene.height:.4g}] m" if scene.wall
              else f"y must stay below {scene.height:.4g} m")
+    if scene.lateral_bounds is not None:
+        (x_lo, x_hi), (z_lo, z_hi) = scene.lateral_bounds
+        where += f", x in [{x_lo:.4g}, {x_hi:.4g}] m and z in [{z_lo:.4g}, {z_hi:.4g}] m (Scene.lateral_bounds)"
     raise SimulationError(f"particle {user} {what} at step {step} (t = {step * engine.dt:.6g} s; {where}). "
                           "Check dt, overlaps and drive amplitudes.", step, user, what)
 
@@ -374,7 +411,8 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     for k, scene in enumerate(scenes):
         member = jax.tree_util.tree_map(lambda x, k=k: x[k], state)
         mine = [jax.tree_util.tree_map(lambda x, k=k: x[k], r) for r in records]
-        out.append(_result(engine, scene, member, mine, n_steps, wall / len(scenes), reallocations))
+        result = _result(engine, scene, member, mine, n_steps, wall / len(scenes), reallocations)
+        out.append(dataclasses.replace(result, warnings=run_warnings(result, scene, material, dt)))
     return out
 
 

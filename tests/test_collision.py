@@ -60,3 +60,49 @@ def test_sphere_dropped_on_the_wall_bounces_as_hertz_predicts(material):
     assert (R - y.min()) == pytest.approx(delta_max, rel=0.01)
     after = res.time > t_fall + duration
     assert y[after].max() - R == pytest.approx(h, rel=1e-3)
+
+
+def _pair(v, gap):
+    """Two grains of radius R, ``gap`` m apart along x, meeting head-on at ``v`` m/s each."""
+    return jw.Scene(np.array([[0.0, 0.0, 0.0], [2 * R + gap, 0.0, 0.0]]), np.full(2, R),
+                    np.array([[v, 0, 0], [-v, 0, 0]]))
+
+
+@pytest.mark.parametrize("v, dt, impact_speed, source", [
+    (1e4, 1e-6, None, "grains closing at 2e\\+04 m/s \\(twice the fastest initial grain speed\\) travel 0.02 m"),
+    (2e4, 1e-6, None, "grains closing at 4e\\+04 m/s \\(twice the fastest initial grain speed\\) travel 0.04 m"),
+    (1e4, 1e-5, 1.0, "grains closing at 2e\\+04 m/s \\(twice the fastest initial grain speed\\) travel 0.2 m")])
+def test_grains_that_would_tunnel_are_refused_before_the_run(material, v, dt, impact_speed, source):
+    with pytest.raises(ValueError, match=f"dt must be <= 0.5 R_min / v = .* s: {source} per step of .*, more than "
+                                         "0.5 x the smallest radius 0.01 m, so they can pass through each other"):
+        jw.run(_pair(v, 0.01), material, dt, 100, impact_speed=impact_speed)
+
+
+def test_an_under_resolved_collision_is_reported_in_the_run_warnings(material):
+    # impact_speed understated: 4.6 steps per collision at 100 m/s closing speed (eq. 1), overlap 0.3 R_eff.
+    v, dt = 50.0, 1.05e-5
+    t_c = float(jw.hertz_collision_time(material, 2 * R, 2 * v))
+    res = jw.run(_pair(v, 6 * v * dt), material, dt, int(3 * t_c / dt), impact_speed=1.0)
+    energy = res.kinetic_energy[-1] / res.kinetic_energy[0] - 1       # the grains leave faster than they came
+    assert energy > 0.02
+    text = " | ".join(res.warnings)
+    assert "Hertz contact holds for overlaps below 0.1 R_eff" in text
+    assert "under-resolved; reduce dt" in text
+    assert "total energy drifted by" in text and "in a scene that conserves it" in text
+
+
+def test_a_resolved_collision_has_no_warnings(material):
+    v = 0.5
+    dt = float(jw.hertz_collision_time(material, 2 * R, 2 * v)) / 50
+    res = jw.run(_pair(v, 6 * v * dt), material, dt, 150)
+    assert res.warnings == ()
+    assert abs(res.kinetic_energy[-1] / res.kinetic_energy[0] - 1) < 1e-4
+
+
+def test_a_grain_leaving_a_free_scene_sideways_is_flagged(material):
+    scene = jw.Scene(np.array([[0.0, 0.1, 0.0], [0.05, 0.1, 0.0]]), np.full(2, R), np.array([[-30.0, 0, 0],
+                                                                                             [0, 0, 0]]))
+    assert scene.lateral_bounds == ((-0.2, 0.25), (-0.2, 0.2))
+    with pytest.raises(jw.SimulationError, match=r"particle 0 left the domain at step 1667 .* x in \[-0.2, 0.25\] m "
+                                                 r"and z in \[-0.2, 0.2\] m \(Scene.lateral_bounds\)"):
+        jw.run(scene, material, 4e-6, 2000, 100)
