@@ -150,18 +150,22 @@ def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
 
 def pulse_call(column, kinds, amplitudes, options: dict) -> int:
     """:func:`pulse_options` of a call of :func:`jaxwave.pulse` with these
-    keyword ``options`` (the others at their defaults); returns the steps."""
+    keyword ``options`` (the others at their defaults) whose results are
+    summarised (the default speed bins must exist); returns the steps."""
     from .pulse import pulse
     names = ("period", "duration", "dt", "record_every", "n_bins", "precision", "material", "n_periods",
              "shear_depth")
     defaults = {name: p.default for name, p in inspect.signature(pulse).parameters.items() if name in names}
-    return pulse_options(column, kinds, amplitudes, **{**defaults, **{k: options[k] for k in names if k in options}})
+    return pulse_options(column, kinds, amplitudes, summarised=True,
+                         **{**defaults, **{k: options[k] for k in names if k in options}})
 
 
 def pulse_options(column, kinds, amplitudes, *, period, duration, dt, record_every, n_bins, precision, material,
-                  n_periods, shear_depth) -> int:
+                  n_periods, shear_depth, summarised: bool = False) -> int:
     """Check the arguments of :func:`jaxwave.pulse` for every kind and
-    amplitude before any run; returns the number of steps."""
+    amplitude before any run (``summarised``: the caller reports
+    ``PulseResult.summary()``, so the default speed bins must exist);
+    returns the number of steps."""
     from .drive import KINDS, validate_drive    # drive builds on scene, which uses these checks
     from .pulse import WINDOW
     lo, hi = WINDOW
@@ -172,8 +176,11 @@ def pulse_options(column, kinds, amplitudes, *, period, duration, dt, record_eve
     period, dt = positive("period", period, "s"), positive("dt", dt, "s")
     duration = positive("duration", duration, "s")
     record_every = positive_int("record_every", record_every)
-    n_bins_for_window(n_bins, hi, f"the wave speed is measured between bins {hi} and {lo} and the induced "
-                      f"pressure over bins {lo}..{hi}")
+    if summarised:
+        n_bins_for_window(n_bins, hi, f"the summary's wave speed is measured between bins {hi} and {lo} and "
+                          f"its induced pressure over bins {lo}..{hi}")
+    else:
+        positive_int("n_bins", n_bins)
     one_of("precision", precision, PRECISIONS)
     material_or_none(material)
     if not isinstance(n_periods, (numbers.Integral, np.integer)) or isinstance(n_periods, bool):

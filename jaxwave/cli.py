@@ -172,6 +172,8 @@ def _invert(args):
         name, _, value = item.partition("=")
         initial = dataclasses.replace(initial, **{parameter_name(name.strip()): float(value)})
     bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
+    if bins != "fit" and not all(1 <= b <= args.n_bins for b in bins):
+        raise ValueError(f"bins must be two bin numbers in 1..{args.n_bins} (--n-bins) or 'fit', got {args.bins}")
     result = invert_material(column, targets, tuple(args.params.split(",")), initial, steps=args.steps,
                              bins=bins, noise=args.noise, progress=args.json != "-", duration=args.duration,
                              dt=args.dt, n_bins=args.n_bins)

@@ -37,6 +37,7 @@ from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, spe
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
+SPEED_BINS = (16, 7)      # bins (from 1) of the default wave speed
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -84,8 +85,11 @@ class PulseResult:
         level = FRONT_LEVEL * 0.5 * self.bin_mass * self.amplitude**2 if method == "front" else None
         return np.asarray(arrival_times(self.time, self.bin_kinetic_energy, method, threshold, level=level))
 
-    def wave_speed(self, bins=(16, 7), method: str | None = None) -> float:
+    def wave_speed(self, bins=SPEED_BINS, method: str | None = None) -> float:
         """m/s between two bins (numbered from 1); NaN if either was not reached."""
+        if bins == SPEED_BINS and self.n_bins < max(SPEED_BINS):
+            raise ValueError(f"the default bins {SPEED_BINS} need n_bins >= {max(SPEED_BINS)}; this pulse has "
+                             f"n_bins={self.n_bins}: pass bins=(a, b) with a, b in 1..{self.n_bins}")
         return float(speed_between(self.arrival_times(method), self.bed_height, bins))
 
     def wave_speed_fit(self, method: str | None = None) -> float:
@@ -160,7 +164,8 @@ class PulseResult:
                 "induced_pressure": number(self.induced_pressure),
                 "induced_pressure_piston": number(self.induced_pressure_piston),
                 "stable_pressure": number(self.stable_pressure),
-                "wave_speed": number(self.wave_speed()), "wave_speed_fit": number(self.wave_speed_fit()),
+                "wave_speed": number(self.wave_speed()) if self.n_bins >= max(SPEED_BINS) else None,
+                "wave_speed_fit": number(self.wave_speed_fit()),
                 "arrival_times": [number(t) for t in self.arrival_times()],
                 "max_strain": self.max_strain, "peak_speed": self.peak_speed, "warnings": self.warnings,
                 "n_particles": self.column.n_particles, "n_steps": self.n_steps,

@@ -33,8 +33,7 @@ def no_runs(monkeypatch):
     (dict(record_every=0), "record_every must be a positive integer, got 0"),
     (dict(record_every=2.0), "record_every must be a positive integer, got 2.0"),
     (dict(duration=1e-6), r"duration must hold at least one record \(record_every x dt = 4e-06 s\), got 1e-06 s"),
-    (dict(n_bins=5), "n_bins must be >= 16: the wave speed is measured between bins 16 and 7 and the induced "
-                     r"pressure over bins 7\.\.16; got 5"),
+    (dict(n_bins=0), "n_bins must be a positive integer, got 0"),
     (dict(material="LL"), r"material must be a jaxwave.Material or None \(the column's\), got 'LL' \(str\)"),
     (dict(kind="s"), r"kind must be one of \('P', 'S', 'compression'\), got 's'"),
     (dict(dt="1e-6"), r"dt must be a number \(s\), got '1e-6' \(str\)"),
@@ -45,6 +44,20 @@ def no_runs(monkeypatch):
 def test_pulse_arguments_are_checked_before_the_run(chains, no_runs, options, message):
     with pytest.raises(ValueError, match=message):
         jw.pulse(chains, **options)
+
+
+def test_too_few_bins_for_the_default_speed_bins_say_why(chains, no_runs, tmp_path):
+    with pytest.raises(ValueError, match="n_bins must be >= 16: the summary's wave speed is measured between bins "
+                                         r"16 and 7 and its induced pressure over bins 7\.\.16; got 5"):
+        jw.sweep([chains], [1e-5], ["P"], table=tmp_path / "t.csv", progress=False, n_bins=5)
+    from jaxwave.observe import Bins
+    from jaxwave.pulse import PulseResult
+    zeros = np.zeros((3, 5))
+    result = PulseResult("P", 1e-5, 42e-6, 1, chains, np.arange(3.0), Bins(zeros, zeros, zeros, zeros, zeros,
+                         np.zeros((3, 5, 3))), np.zeros(3), np.zeros(3), chains.bed_height, chains.material, None)
+    with pytest.raises(ValueError, match=r"the default bins \(16, 7\) need n_bins >= 16; this pulse has n_bins=5: "
+                                         r"pass bins=\(a, b\) with a, b in 1\.\.5"):
+        result.wave_speed()
 
 
 def test_bins_thinner_than_a_grain_warn(chains):

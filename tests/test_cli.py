@@ -37,12 +37,17 @@ def test_argument_errors_are_one_line(argv, message, capsys, no_runs):
     assert message in error_of(argv, capsys)
 
 
-def test_library_errors_name_the_option(capsys, no_runs):
+def test_library_errors_name_the_option(capsys, no_runs, tmp_path):
     err = error_of(["pulse", "seed-1000Pa", "--n-periods", "1", "--duration", "1e-7"], capsys)
     assert err.startswith("jaxwave pulse: error: argument --duration: duration must hold at least one record")
     err = error_of(["pulse", "seed-1000Pa", "--period", "1e-6"], capsys)
     assert "argument --period: period must be at least 10 dt" in err
     assert "no column 'nonsense'" in error_of(["info", "nonsense"], capsys)
+    table = tmp_path / "targets.csv"
+    table.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,1e-3,200\n")
+    err = error_of(["invert", str(table), "--n-bins", "5"], capsys)
+    assert err == ("jaxwave invert: error: argument --bins: bins must be two bin numbers in 1..5 (--n-bins) or "
+                   "'fit', got 16,7")
 
 
 def test_unwritable_outputs_fail_before_the_run(capsys, no_runs, tmp_path):

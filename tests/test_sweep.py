@@ -137,7 +137,7 @@ def test_a_torn_last_line_is_dropped_with_a_warning_and_rerun(stub, tmp_path, fa
     jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
     text = table.read_bytes()
     table.write_bytes(text[:-40])                                  # cut inside the last row's arrival times
-    with pytest.warns(TornRowWarning, match=r"sweep.csv: dropped row 3, its last line, cut short by an interrupted write"):
+    with pytest.warns(TornRowWarning, match="sweep.csv: dropped row 3, its last line, cut short by an interrupted"):
         assert len(read_table(table)) == 2
     with pytest.warns(UserWarning, match="dropped row 3"):
         rows = jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)

@@ -101,7 +101,7 @@ PULSE_BAD = {
     "duration": non_positive,
     "dt": non_positive,
     "record_every": bad_counts,
-    "n_bins": st.one_of(bad_counts, st.integers(min_value=1, max_value=15)),
+    "n_bins": bad_counts,
     "precision": st.one_of(st.text(max_size=4).filter(lambda p: p not in ("f64", "f32")), st.integers()),
     "material": st.one_of(st.text(max_size=4), st.integers(), st.dictionaries(st.text(max_size=2), st.floats())),
     "n_periods": bad_counts,
