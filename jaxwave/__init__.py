@@ -12,6 +12,7 @@ jax.config.update("jax_enable_x64", True)
 # jax-md's O(N^2) neighbour search scatters int64 ids into int32 (its code, harmless).
 warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
 
+from .checks import ResolutionWarning  # noqa: E402
 from .column import Column  # noqa: E402
 from .contact import hertz_energy, hertz_force  # noqa: E402
 from .material import (Material, effective_modulus, effective_radius,  # noqa: E402
@@ -20,13 +21,13 @@ from .prepare import PreparationInterrupted, prepare_column  # noqa: E402
 from .pulse import PulseResult, pulse  # noqa: E402
 from .scene import Kinematic, Scene, Slab  # noqa: E402
 from .seeds import load_column, shipped_columns  # noqa: E402
-from .sweep import sweep  # noqa: E402
+from .sweep import TornRowWarning, sweep  # noqa: E402
 from .simulate import RunResult, SimulationError, check_timestep, run  # noqa: E402
 
 __all__ = [
     "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",
     "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run",
     "RunResult", "SimulationError", "check_timestep", "Column", "prepare_column", "PreparationInterrupted",
-    "load_column", "shipped_columns", "pulse", "PulseResult", "sweep",
+    "load_column", "shipped_columns", "pulse", "PulseResult", "sweep", "ResolutionWarning", "TornRowWarning",
 ]
 __version__ = "0.1.0"

@@ -183,3 +183,17 @@ def test_a_sweep_killed_while_writing_resumes_with_an_intact_table(stub, tmp_pat
     keys = [(r["kind"], r["amplitude"]) for r in table_rows]
     assert sorted(keys) == sorted((k, a) for k in ("P", "S") for a in amplitudes)      # each row once
     assert all(len(r["arrival_times"]) == 25 for r in table_rows)
+
+
+def test_a_result_row_records_the_settings_of_its_pulse(stub):
+    from types import SimpleNamespace
+
+    from jaxwave.sweep import SETTINGS, pulse_settings, result_row
+    fake = FakePulse("P", 1e-5)
+    res = SimpleNamespace(time=np.arange(51) * 8e-6, n_steps=200, period=42e-6, n_periods=1, n_bins=25,
+                          bins=SimpleNamespace(tke=np.zeros((51, 25), np.float32)), material=stub.material,
+                          column=stub, summary=fake.summary, arrival_times=fake.arrival_times)
+    row = result_row("c", res)
+    expected = pulse_settings(stub, dict(duration=4e-4, dt=2e-6, record_every=4, precision="f32"))
+    for key in SETTINGS:
+        assert row[key] == (pytest.approx(expected[key]) if isinstance(expected[key], float) else expected[key])
