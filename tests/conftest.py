@@ -40,3 +40,14 @@ def unmeasured_column(n_layers=60, radius=0.01):
                      width=6.6 * radius, confining_pressure=1000.0, wall_pressure=nan, piston_pressure=nan,
                      packing_fraction=nan, bed_height=float(y[-1] + radius), coordination=nan, residual_force=nan,
                      material=jw.Material(**LL), seed=0)
+
+
+@pytest.fixture
+def no_runs(monkeypatch):
+    """Any pulse or run started by the code under test fails the test."""
+    import importlib
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a pulse ran before the input was checked")
+    for module, name in (("jaxwave.pulse", "run"), ("jaxwave.pulse", "run_batch"), ("jaxwave.sweep", "pulses")):
+        monkeypatch.setattr(importlib.import_module(module), name, refuse)

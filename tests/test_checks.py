@@ -1,6 +1,5 @@
 """Bad input is a clear ValueError (or a ResolutionWarning) before anything compiles or runs."""
 
-import importlib
 import warnings
 
 import numpy as np
@@ -12,21 +11,9 @@ from jaxwave.io import read_column
 
 from conftest import unmeasured_column
 
-sweep_module = importlib.import_module("jaxwave.sweep")   # (jaxwave.sweep is also the function)
-
-
 @pytest.fixture(scope="module")
 def chains():
     return unmeasured_column()
-
-
-@pytest.fixture
-def no_runs(monkeypatch):
-    """Any pulse or run started by the code under test fails the test."""
-    def refuse(*args, **kwargs):
-        raise AssertionError("a pulse ran before the input was checked")
-    for module, name in (("jaxwave.pulse", "run"), ("jaxwave.pulse", "run_batch"), ("jaxwave.sweep", "pulses")):
-        monkeypatch.setattr(importlib.import_module(module), name, refuse)
 
 
 @pytest.mark.parametrize("options, message", [

@@ -1,18 +1,9 @@
 """The command line: an input error is one line naming the argument and its valid values, exit 2."""
 
-import importlib
 
 import pytest
 
 from jaxwave.cli import _joined_negatives, main as cli
-
-
-@pytest.fixture
-def no_runs(monkeypatch):
-    def refuse(*args, **kwargs):
-        raise AssertionError("a pulse ran before the input was checked")
-    for module, name in (("jaxwave.pulse", "run"), ("jaxwave.pulse", "run_batch"), ("jaxwave.sweep", "pulses")):
-        monkeypatch.setattr(importlib.import_module(module), name, refuse)
 
 
 def error_of(argv, capsys, code=2) -> str:

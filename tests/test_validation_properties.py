@@ -1,7 +1,6 @@
 """Property-based input validation: random bad values of each public argument
 get a ValueError (never another exception type), fast, before any compile."""
 
-import importlib
 import math
 import warnings
 from datetime import timedelta
@@ -27,14 +26,6 @@ non_positive = st.one_of(st.floats(max_value=0.0, allow_nan=False), st.integers(
 negative = st.one_of(st.floats(max_value=-1e-300, allow_nan=False, allow_infinity=False), non_finite, not_numbers)
 bad_counts = st.one_of(st.integers(max_value=0), st.floats(allow_nan=True), st.text(max_size=4), st.booleans(),
                        st.none())
-
-
-@pytest.fixture
-def no_runs(monkeypatch):
-    def refuse(*args, **kwargs):
-        raise AssertionError("a run started before the input was checked")
-    for module, name in (("jaxwave.pulse", "run"), ("jaxwave.pulse", "run_batch"), ("jaxwave.sweep", "pulses")):
-        monkeypatch.setattr(importlib.import_module(module), name, refuse)
 
 
 MATERIAL_BAD = {
