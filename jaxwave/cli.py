@@ -43,7 +43,8 @@ def _positive(kind):
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}") from None
         if not 0 < value < float("inf"):
-            raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text.strip()}")
+            valid = "an integer >= 1" if kind is int else "> 0 and finite"
+            raise argparse.ArgumentTypeError(f"must be {valid}, got {text.strip()}")
         return value
     parse.__name__ = f"positive {kind.__name__}"
     return parse

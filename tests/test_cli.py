@@ -19,7 +19,7 @@ def error_of(argv, capsys, code=2) -> str:
     (["sweep", "--kinds", "P,s"],
      "jaxwave sweep: error: argument --kinds: invalid choice 's' (choose from P, S, compression)"),
     (["sweep", "--amplitudes", "1e-3,x"], "argument --amplitudes: expected a float, got 'x'"),
-    (["pulse", "seed-1000Pa", "--record-every", "0"], "argument --record-every: must be > 0 and finite, got 0"),
+    (["pulse", "seed-1000Pa", "--record-every", "0"], "argument --record-every: must be an integer >= 1, got 0"),
     (["pulse", "seed-1000Pa", "--amplitude", "-1e-3"], "argument --amplitude: must be > 0 and finite, got -1e-3"),
     (["pulse", "seed-1000Pa", "--kind", "s"], "argument --kind: invalid choice: 's'"),
     (["pulse", "seed-1000Pa", "--dt", "nan"], "argument --dt: must be > 0 and finite, got nan"),
