@@ -182,7 +182,9 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         16 on accelerators.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
     """
-    kinds, amplitudes = list(kinds), list(amplitudes)
+    columns = [columns] if isinstance(columns, (str, Path, Column)) else list(columns)
+    kinds = [kinds] if isinstance(kinds, str) else list(kinds)
+    amplitudes = [amplitudes] if np.ndim(amplitudes) == 0 else list(amplitudes)
     if batch_size is not None:
         checks.positive_int("batch_size", batch_size)
     allowed = [name for name in inspect.signature(pulse).parameters if name not in PER_PULSE]

@@ -110,6 +110,8 @@ def test_sweep_checks_every_kind_before_the_first_pulse(chains, no_runs, tmp_pat
         jw.sweep([chains], [1e-5], ["P", "s"], table=tmp_path / "t.csv", progress=False)
     with pytest.raises(ValueError, match="unknown pulse option 'bins'; valid: period, duration"):
         jw.sweep([chains], [1e-5], ["P"], progress=False, bins=5)
+    with pytest.raises(ValueError, match=r"kind must be one of .*, got 'x'"):
+        jw.sweep(chains, 1e-5, "x", progress=False)                 # one column, amplitude and kind
     with pytest.raises(ValueError, match="batch_size must be a positive integer"):
         jw.sweep([chains], [1e-5], ["P"], progress=False, batch_size=0)
     assert not (tmp_path / "t.csv").exists()
