@@ -16,7 +16,7 @@ short by an interrupted write is dropped with a warning, and run again.
 from __future__ import annotations
 
 import csv
-import inspect
+import dataclasses
 import io
 import os
 import warnings
@@ -28,13 +28,14 @@ from tqdm.auto import tqdm
 
 from . import checks
 from .column import Column
-from .pulse import pulse, pulses
+from .pulse import pulses
+from .pulse_spec import PulseSpec
 
 RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit",
            "induced_pressure", "induced_pressure_piston", "stable_pressure", "n_particles", "n_steps", "seconds",
            "arrival_times")
 # Settings that change a row's result; "binning" and "member" read their
-# defaults ("eulerian", 0) until jaxwave.pulse takes them.
+# defaults ("eulerian", 0) until PulseSpec has them.
 FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
 INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
 TEXT_SETTINGS = ("precision", "material", "binning")
@@ -43,7 +44,7 @@ SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision"
 COLUMNS = RESULTS + SETTINGS
 TEXT = ("column", "kind") + TEXT_SETTINGS
 FALLBACK_DEFAULTS = {"binning": "eulerian", "member": 0}
-PER_PULSE = ("column", "kind", "amplitude", "progress")    # pulse arguments the sweep sets itself
+PER_PULSE = ("kind", "amplitude")      # PulseSpec fields the sweep sets itself
 
 
 class TornRowWarning(UserWarning):
@@ -61,18 +62,16 @@ def result_row(name: str, res, settings: dict | None = None) -> dict:
 
 
 def result_settings(res) -> dict:
-    """The ``SETTINGS`` of a finished pulse result."""
-    options = dict(duration=float(res.time[-1]), dt=float(res.time[-1]) / res.n_steps, period=res.period,
-                   n_periods=res.n_periods, record_every=res.n_steps // (len(res.time) - 1), n_bins=res.n_bins,
-                   precision="f32" if res.bins.tke.dtype == np.float32 else "f64", material=res.material)
-    return pulse_settings(res.column, options)
+    """The ``SETTINGS`` of a finished pulse result (from its ``spec``)."""
+    options = {f.name: getattr(res.spec, f.name) for f in dataclasses.fields(PulseSpec)}
+    return pulse_settings(res.column, {**options, "material": res.material})
 
 
 def pulse_settings(column: Column, options: dict) -> dict:
-    """The ``SETTINGS`` of pulses on ``column`` with these :func:`jaxwave.pulse` options."""
-    defaults = {name: p.default for name, p in inspect.signature(pulse).parameters.items()
-                if p.default is not inspect.Parameter.empty}
-    value = {**FALLBACK_DEFAULTS, **defaults, **options}
+    """The ``SETTINGS`` of pulses on ``column`` with these options
+    (:class:`~jaxwave.pulse_spec.PulseSpec` fields and ``material``)."""
+    defaults = {f.name: f.default for f in dataclasses.fields(PulseSpec)}
+    value = {**FALLBACK_DEFAULTS, **defaults, "material": None, **options}
     material = column.material if value["material"] is None else value["material"]
     value.update(material=material_text(material), friction=float(material.friction))
     return {key: value[key] for key in SETTINGS}
@@ -187,13 +186,13 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     amplitudes = [amplitudes] if np.ndim(amplitudes) == 0 else list(amplitudes)
     if batch_size is not None:
         checks.positive_int("batch_size", batch_size)
-    allowed = [name for name in inspect.signature(pulse).parameters if name not in PER_PULSE]
+    allowed = [f.name for f in dataclasses.fields(PulseSpec) if f.name not in PER_PULSE] + ["material"]
     unknown = sorted(set(pulse_options) - set(allowed))
     if unknown:
         raise ValueError(f"unknown pulse option {unknown[0]!r}; valid: {', '.join(allowed)}")
     named = named_columns(columns)
     for _, column in named:
-        checks.pulse_call(column, kinds, amplitudes, pulse_options)
+        checks.sweep_pulses(column, kinds, amplitudes, pulse_options)
     amplitudes = [float(a) for a in amplitudes]
     if batch_size is None:
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH

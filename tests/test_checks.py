@@ -50,10 +50,10 @@ def test_too_few_bins_for_the_default_speed_bins_say_why(chains, no_runs, tmp_pa
 def test_bins_thinner_than_a_grain_warn(chains):
     with pytest.warns(checks.ResolutionWarning, match=r"n_bins=1000 makes bins .* thinner than 1 mean grain "
                                                        r"diameter .*use n_bins <= \d+"):
-        checks.pulse_call(chains, ["P"], [1e-5], dict(n_bins=1000))
+        checks.sweep_pulses(chains, ["P"], [1e-5], dict(n_bins=1000))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        checks.pulse_call(chains, ["P"], [1e-5], dict(n_bins=25))
+        checks.sweep_pulses(chains, ["P"], [1e-5], dict(n_bins=25))
 
 
 @pytest.mark.parametrize("value", ["2.1e10", True, [2.1e10], 2.1e10 + 1j, np.array(["2.1e10"])])
