@@ -108,7 +108,7 @@ def step_travel(radius: float, speed: float, dt: float, source: str):
             "reduce dt or the speeds")
 
 
-def writable_table(path, name: str = "table") -> Path:
+def writable_file(path, name: str = "table") -> Path:
     """A file path the caller can append to (tried: opened for appending;
     a file created by the try is removed)."""
     path = Path(path)

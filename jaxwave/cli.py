@@ -76,8 +76,8 @@ def _prepare(args):
     from .column import RADII
     from .io import save_column
     from .prepare import prepare_column
-    from .checks import writable_table
-    writable_table(args.out, "--out")
+    from .checks import writable_file
+    writable_file(args.out, "--out")
     r_min, r_max = args.r_min if args.r_min else RADII[0], args.r_max if args.r_max else RADII[1]
     column = prepare_column(args.pressure, height=args.height, radii=args.radii, r_min=r_min, r_max=r_max,
                             fraction=args.fraction, seed=args.seed, checkpoint=args.checkpoint)
@@ -92,11 +92,11 @@ def _info(args):
 
 
 def _pulse(args):
-    from .checks import writable_table
+    from .checks import writable_file
     from .plot import plot_energies, plot_envelopes
     from .pulse import pulse
     if args.json not in (None, "-"):
-        writable_table(args.json, "--json")
+        writable_file(args.json, "--json")
     if args.plots:
         Path(args.plots).mkdir(parents=True, exist_ok=True)
     res = pulse(args.column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,

@@ -225,7 +225,7 @@ def _resume(table, settings: dict, defaults: dict) -> dict:
     setting the table lacks reads as in ``defaults``), by (column, kind,
     amplitude); the table is made ready to append to (torn last line cut
     off, header brought up to ``COLUMNS``)."""
-    table = checks.writable_table(table)
+    table = checks.writable_file(table)
     if not table.exists():
         return {}
     rows, intact = _read(table)
