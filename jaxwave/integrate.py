@@ -88,7 +88,7 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
     key = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
            float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
-           float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
+           scene.lateral_bounds, float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
            material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
            capacity_multiplier)
     if key not in _ENGINES:

@@ -46,6 +46,7 @@ class Layout:
     gravity: float
     background_damping: float
     height: float
+    lateral_bounds: tuple | None
     minimize: bool
     dtype: object
 
@@ -78,7 +79,7 @@ def layout_of(scene: Scene, material: Material, dtype) -> Layout:
                   tuple(g for g, s in enumerate(scene.groups, start=1) if isinstance(s, Slab)),
                   np.array([body_ids.index(g) for g in group[n_grains:]], dtype=np.int32),
                   scene.lateral_width, float(scene.gravity), float(scene.background_damping), float(scene.height),
-                  bool(scene.minimize), dtype)
+                  scene.lateral_bounds, bool(scene.minimize), dtype)
 
 
 @jax.tree_util.register_dataclass

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from .drive import PERIOD, pulse_scene, validate_drive
+from . import checks
+from .drive import PERIOD, pulse_scene
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 
@@ -46,9 +47,7 @@ class PulseSpec:
     skin: float | None = None
 
     def __post_init__(self):
-        validate_drive(self.kind, self.amplitude, self.period, self.dt, self.n_periods)
-        if not self.duration > 0:
-            raise ValueError(f"duration must be > 0 s, got {self.duration}")
+        checks.pulse_spec_fields(self)
 
     @property
     def n_steps(self) -> int:

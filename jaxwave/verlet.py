@@ -70,9 +70,14 @@ def domain_error(layout: Layout, error, position, step):
     """``error`` with the first NaN or escaped grain of ``position`` at
     ``step`` recorded, if none was before. A NaN anywhere reaches y within a
     step (forces couple the axes); a comparison with NaN is False, so one
-    test catches both faults."""
+    test catches both faults. A free scene also bounds x and z."""
     y = position[:, 1]
-    bad = ~((y <= layout.height) & ((y >= 0) if layout.terms.wall else True))
+    inside = (y <= layout.height) & ((y >= 0) if layout.terms.wall else True)
+    if layout.lateral_bounds is not None:
+        (x_lo, x_hi), (z_lo, z_hi) = layout.lateral_bounds
+        x, z = position[:, 0], position[:, 2]
+        inside = inside & (x >= x_lo) & (x <= x_hi) & (z >= z_lo) & (z <= z_hi)
+    bad = ~inside
     first = jnp.argmax(bad)
     kind = jnp.where(jnp.isnan(y[first]), ERROR_NAN, ERROR_ESCAPED)
     new_error = jnp.stack([step, first, kind])

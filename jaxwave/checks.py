@@ -1,0 +1,198 @@
+"""Input checks of the public entry points, run before anything compiles.
+
+Each check raises a ``ValueError`` that names the argument, its valid values
+and the value given (the CLI prints it as one line), or issues a
+:class:`ResolutionWarning` where a value is valid but gives dubious numbers.
+"""
+
+from __future__ import annotations
+
+import numbers
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .material import Material
+
+PRECISIONS = ("f64", "f32")
+# Travel per step: two grains closing at the impact speed may approach by at
+# most this fraction of the smallest radius in one step (beyond it they
+# overlap by R_eff within a step, or pass through each other).
+MAX_STEP_TRAVEL = 0.5
+# A bin thinner than this many mean grain diameters holds too few grains:
+# per-bin energies and stresses jump as single centres cross its edges.
+MIN_BIN_DIAMETERS = 1.0
+
+
+class ResolutionWarning(UserWarning):
+    """A valid setting that resolves the physics poorly (the message says how)."""
+
+
+def number(name: str, value, unit: str = "") -> float:
+    """``value`` as a float: a real, finite number (not a string or a bool)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray, np.generic)):
+        raise ValueError(f"{name} must be a number{_unit(unit)}, got {value!r} ({type(value).__name__})")
+    array = np.asarray(value)
+    if array.shape != () or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+        raise ValueError(f"{name} must be a real number{_unit(unit)}, got {value!r}")
+    result = float(array)
+    if not np.isfinite(result):
+        raise ValueError(f"{name} must be finite{_unit(unit)}, got {result}")
+    return result
+
+
+def positive(name: str, value, unit: str = "") -> float:
+    """A finite number > 0."""
+    result = number(name, value, unit)
+    if not result > 0:
+        raise ValueError(f"{name} must be > 0{_unit(unit)}, got {result}")
+    return result
+
+
+def non_negative(name: str, value, unit: str = "") -> float:
+    """A finite number >= 0."""
+    result = number(name, value, unit)
+    if result < 0:
+        raise ValueError(f"{name} must be >= 0{_unit(unit)}, got {result}")
+    return result
+
+
+def positive_int(name: str, value) -> int:
+    """An integer >= 1 (Python or numpy; not a bool, not 2.0)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def one_of(name: str, value, choices):
+    """``value`` if it is one of ``choices``."""
+    if not isinstance(value, (str, type(None))) or value not in choices:
+        raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
+    return value
+
+
+def material_or_none(value, name: str = "material"):
+    """A :class:`Material` or None (the column's)."""
+    if value is not None and not isinstance(value, Material):
+        raise ValueError(f"{name} must be a jaxwave.Material or None (the column's), got {value!r} "
+                         f"({type(value).__name__})")
+    return value
+
+
+def integer_ids(name: str, value, n: int) -> np.ndarray:
+    """(n,) int64 ids from integer-valued numbers; a fractional id is an error, not truncated."""
+    array = np.asarray(value)
+    if array.shape != (n,):
+        raise ValueError(f"{name} must have shape {(n,)}, got {array.shape}")
+    if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+        raise ValueError(f"{name} must hold integers, got dtype {array.dtype}")
+    if not np.issubdtype(array.dtype, np.integer):
+        bad = ~np.isfinite(array) | (array != np.round(array))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name} must hold integers, got {array[i].item()!r} at index {i}")
+    return array.astype(np.int64)
+
+
+def step_travel(radius: float, speed: float, dt: float, source: str):
+    """Refuse a step in which two grains closing at ``speed`` (m/s) move more
+    than ``MAX_STEP_TRAVEL`` of the smallest ``radius`` (m): they would
+    overlap far beyond Hertz within one step or tunnel through each other."""
+    travel = speed * dt
+    if travel > MAX_STEP_TRAVEL * radius:
+        raise ValueError(
+            f"dt must be <= {MAX_STEP_TRAVEL} R_min / v = {MAX_STEP_TRAVEL * radius / speed:.3g} s: grains closing "
+            f"at {speed:.3g} m/s ({source}) travel {travel:.3g} m per step of {dt:.3g} s, more than "
+            f"{MAX_STEP_TRAVEL} x the smallest radius {radius:.3g} m, so they can pass through each other; "
+            "reduce dt or the speeds")
+
+
+def writable_file(path, name: str = "table") -> Path:
+    """A file path the caller can append to (tried: opened for appending;
+    a file created by the try is removed)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise ValueError(f"{name} {str(path)!r}: folder {str(path.parent)!r} does not exist")
+    if path.is_dir():
+        raise ValueError(f"{name} {str(path)!r} is a folder, not a file")
+    existed = path.exists()
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as err:
+        raise ValueError(f"{name} {str(path)!r} is not writable: {err.strerror or err}") from err
+    if not existed:
+        path.unlink()
+    return path
+
+
+def n_bins_for_window(n_bins, highest: int, used: str) -> int:
+    """``n_bins`` as a positive integer with at least ``highest`` bins
+    (``used`` says which bins the results read)."""
+    n_bins = positive_int("n_bins", n_bins)
+    if n_bins < highest:
+        raise ValueError(f"n_bins must be >= {highest}: {used}; got {n_bins}")
+    return n_bins
+
+
+def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
+    """Warn (``ResolutionWarning``) when bins are thinner than
+    ``MIN_BIN_DIAMETERS`` mean grain diameters."""
+    width = bed_height / n_bins
+    if width < MIN_BIN_DIAMETERS * mean_diameter:
+        most = int(bed_height / (MIN_BIN_DIAMETERS * mean_diameter))
+        warnings.warn(f"n_bins={n_bins} makes bins {width:.3g} m thick, thinner than {MIN_BIN_DIAMETERS:g} mean grain "
+                      f"diameter ({mean_diameter:.3g} m): a bin holds a few grains or none, and its energies and "
+                      f"stresses follow single grains; use n_bins <= {most}", ResolutionWarning, stacklevel=4)
+
+
+def pulse_spec_fields(spec):
+    """Check every field of a :class:`~jaxwave.pulse_spec.PulseSpec`
+    (types, ranges, at least one record)."""
+    from .drive import KINDS, validate_drive    # drive builds on scene, which uses these checks
+    one_of("kind", spec.kind, KINDS)
+    number("amplitude", spec.amplitude, "m, or m/s for a compression")
+    period, dt = positive("period", spec.period, "s"), positive("dt", spec.dt, "s")
+    duration = positive("duration", spec.duration, "s")
+    record_every = positive_int("record_every", spec.record_every)
+    positive_int("n_bins", spec.n_bins)
+    one_of("precision", spec.precision, PRECISIONS)
+    if not isinstance(spec.n_periods, (numbers.Integral, np.integer)) or isinstance(spec.n_periods, bool):
+        raise ValueError(f"n_periods must be a positive integer, got {spec.n_periods!r}")
+    for name in ("shear_depth", "skin"):
+        if getattr(spec, name) is not None:
+            positive(name, getattr(spec, name), "m")
+    validate_drive(spec.kind, float(spec.amplitude), period, dt, spec.n_periods)
+    if spec.n_steps == 0:
+        raise ValueError(f"duration must hold at least one record (record_every x dt = {record_every * dt:.3g} s), "
+                         f"got {duration:.3g} s")
+
+
+def pulse_on_column(column, spec, material, summarised: bool = False):
+    """Check what a pulse ``spec`` needs of ``column`` and ``material``
+    (``summarised``: its ``PulseResult.summary()`` is reported, so the
+    default speed bins must exist); warn where bins are thinner than a grain."""
+    from .pulse import SPEED_BINS, WINDOW
+    material_or_none(material)
+    if summarised:
+        (lo, hi), (a, b) = WINDOW, SPEED_BINS
+        n_bins_for_window(spec.n_bins, max(hi, a, b), f"the summary's wave speed is measured between bins {a} "
+                          f"and {b} and its induced pressure over bins {lo}..{hi}")
+    grains = column.group == 0
+    bin_resolution(spec.n_bins, column.bed_height, 2 * float(np.mean(column.radius[grains])))
+
+
+def sweep_pulses(column, kinds, amplitudes, options: dict):
+    """Check every pulse of a sweep on ``column`` (``options``: PulseSpec
+    fields and ``material``) before the first runs."""
+    from .pulse_spec import pulse_spec
+    settings = {k: v for k, v in options.items() if k != "material"}
+    specs = [pulse_spec(kind=kind, amplitude=number("amplitude", a, "m, or m/s for a compression"), **settings)
+             for kind in kinds for a in amplitudes]
+    for spec in specs[:1]:
+        pulse_on_column(column, spec, options.get("material"), summarised=True)
+
+
+def _unit(unit: str) -> str:
+    return f" ({unit})" if unit else ""
