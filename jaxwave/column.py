@@ -29,7 +29,8 @@ import dataclasses
 
 import numpy as np
 
-from .material import Material
+from .contact import hertz_force
+from .material import Material, effective_modulus
 from .scene import Scene, Slab, near_pairs
 
 WIDTH = 0.15            # m, the paper's cross-section
@@ -151,35 +152,88 @@ def piston_layer(bed_top: float, r_min: float, width: float):
     return layer, np.full(len(layer), rp)
 
 
-def measure_column(position, radius, group, width, material, pressure):
+def measure_column(position, radius, group, width, material, pressure=None):
     """Pressures (Pa), packing fraction, bed height (m), coordination and
-    residual force of a column at rest (velocities zero)."""
-    from .simulate import run
-    scene = Scene(position, radius, group=group, lateral_width=width, wall=True,
-                  groups=(Slab(force=-pressure * width**2),))
-    res = run(scene, material, 1e-7, 0, impact_speed=1.0)
+    residual force of a column at rest (velocities zero), from its Hertz
+    contacts (eq. 4; numpy, no compilation). The residual force is over
+    ``pressure`` d_mean^2 (Pa; default the measured piston pressure)."""
     area = width**2
     grains = group == 0
+    x, r = position[grains], radius[grains]
     piston_bottom = float(np.min(position[~grains, 1] - radius[~grains]))
-    contacts = _count_grain_contacts(position[grains], radius[grains], width)
-    force = np.asarray(res.state.force)[: int(grains.sum())]     # the engine puts grains first
-    return dict(wall_pressure=float(res.wall_force[0] / area), piston_pressure=float(res.body_force[0, 0] / area),
-                bed_height=piston_bottom,
-                packing_fraction=float(np.sum(4 / 3 * np.pi * radius[grains] ** 3) / (area * piston_bottom)),
-                coordination=2.0 * contacts / int(grains.sum()),
-                residual_force=residual_force(force, radius[grains], pressure))
+    force, contacts = _grain_contact_forces(x, r, width, material)
+    wall = np.asarray(hertz_force(r - x[:, 1], r, effective_modulus(material)))
+    force[:, 1] += wall
+    on_grains = _piston_contact_forces(x, r, position[~grains], radius[~grains], width, material)
+    force += on_grains
+    piston_pressure = float(-on_grains[:, 1].sum() / area)
+    pressure = piston_pressure if pressure is None else pressure
+    return dict(wall_pressure=float(wall.sum() / area), piston_pressure=piston_pressure, bed_height=piston_bottom,
+                packing_fraction=float(np.sum(4 / 3 * np.pi * r**3) / (area * piston_bottom)),
+                coordination=2.0 * contacts / len(r),
+                residual_force=residual_force(force, r, pressure) if pressure > 0 else np.nan)
+
+
+def _hertz_pair_forces(dr, r_a, r_b, material):
+    """(n, 3) Hertz force (N) on a from b for separations ``dr`` = x_a - x_b."""
+    dist = np.linalg.norm(dr, axis=-1)
+    magnitude = np.asarray(hertz_force(r_a + r_b - dist, r_a * r_b / (r_a + r_b), effective_modulus(material)))
+    return (magnitude / dist)[..., None] * dr
+
+
+def _grain_contact_forces(position, radius, width, material):
+    """Net grain-grain contact force on each grain (n, 3) N, and the number of contacts."""
+    first, second = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for a, b, dist in near_pairs(position, radius, width):
+        touching = dist < radius[a] + radius[b]
+        first.append(a[touching])
+        second.append(b[touching])
+    a, b = np.concatenate(first), np.concatenate(second)
+    dr = position[a] - position[b]
+    dr[:, [0, 2]] -= width * np.round(dr[:, [0, 2]] / width)
+    f = _hertz_pair_forces(dr, radius[a], radius[b], material)
+    force = np.zeros_like(position)
+    np.add.at(force, a, f)
+    np.add.at(force, b, -f)
+    return force, len(a)
+
+
+def _piston_contact_forces(position, radius, piston, piston_radius, width, material):
+    """(n, 3) N: the piston spheres' contact force on each grain."""
+    force = np.zeros_like(position)
+    near = np.flatnonzero(position[:, 1] + radius > np.min(piston[:, 1] - piston_radius))
+    dr = position[near, None, :] - piston[None, :, :]
+    dr[..., [0, 2]] -= width * np.round(dr[..., [0, 2]] / width)
+    f = _hertz_pair_forces(dr, radius[near, None], piston_radius[None, :], material)
+    force[near] = f.sum(1)
+    return force
+
+
+def measured_column(position, radius, group, width, material, confining_pressure=None, info=None) -> Column:
+    """A :class:`Column` of given particles at rest, measured on its positions
+    (:func:`measure_column`). P_c is ``confining_pressure`` (Pa) if given,
+    else the measured piston pressure; ``info["confining_pressure_source"]``
+    says which ("argument" or "measured piston pressure")."""
+    if not np.any(group == 1) or not np.any(group == 0):
+        raise ValueError("a column needs bed grains (group 0) and piston spheres (group 1)")
+    if confining_pressure is not None and not confining_pressure > 0:
+        raise ValueError(f"confining_pressure must be > 0 Pa or None (the measured piston pressure), "
+                         f"got {confining_pressure}")
+    measured = measure_column(position, radius, group, width, material, confining_pressure)
+    source = "argument"
+    if confining_pressure is None:
+        confining_pressure, source = measured["piston_pressure"], "measured piston pressure"
+        if not confining_pressure > 0:
+            raise ValueError(f"the piston carries no load (measured {confining_pressure:.3g} Pa): the column is "
+                             "not compressed; give confining_pressure (Pa) to use it anyway")
+    info = {**(info or {}), "confining_pressure_source": source}
+    return Column(position=position, radius=radius, group=group, width=width,
+                  confining_pressure=float(confining_pressure), material=material, seed=-1, info=info, **measured)
 
 
 def residual_force(force, radius, pressure) -> float:
     """Largest net force on a grain, ``force`` (n, 3) N, over P d_mean^2."""
     return float(np.max(np.linalg.norm(force, axis=1)) / (pressure * (2 * np.mean(radius)) ** 2))
-
-
-def _count_grain_contacts(position, radius, width):
-    return sum(int(np.sum(dist < radius[a] + radius[b])) for a, b, dist in near_pairs(position, radius, width))
-
-
-
 
 
 def _hertz_overlap(force, r_eff, e_eff):
@@ -195,7 +249,6 @@ def chain_column(pressure: float, n_layers: int = 40, n_side: int = 3, radius: f
     r/4, every contact carrying P_c a^2 (a = L / n_side). A small-amplitude
     P pulse travels at :func:`chain_sound_speed`."""
     material = Material(**LL_CHONDRITE) if material is None else material
-    from .material import effective_modulus
     e_eff = float(effective_modulus(material))
     a = 2.2 * radius
     width = n_side * a
@@ -221,7 +274,6 @@ def chain_sound_speed(pressure: float, radius: float = 0.01, material: Material 
     """Long-wavelength sound speed (m/s) of the chains of :func:`chain_column`:
     spacing x sqrt(k / m), with k = 3/2 F / delta the contact stiffness."""
     material = Material(**LL_CHONDRITE) if material is None else material
-    from .material import effective_modulus
     a = 2.2 * radius
     force = pressure * a**2
     delta = _hertz_overlap(force, radius / 2, float(effective_modulus(material)))

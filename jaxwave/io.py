@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .column import Column
+from .column import Column, measured_column
 from .material import Material
 
 FORMAT_VERSION = 1
@@ -99,15 +99,20 @@ def write_lammps_data(column: Column, path, velocity=None) -> Path:
     return path
 
 
-def read_lammps_data(path, material: Material | None = None, confining_pressure: float = np.nan,
+def read_lammps_data(path, material: Material | None = None, confining_pressure: float | None = None,
                      piston_type: int = 2) -> Column:
-    """Read a LAMMPS data file (``atom_style sphere``) into a :class:`Column`.
+    """Read a LAMMPS data file (``atom_style sphere``) into a :class:`Column`,
+    measured as it loads (:func:`jaxwave.column.measured_column`): bed height
+    (the piston's lowest point), wall and piston pressures, packing fraction,
+    coordination and residual force, on the file's positions at rest.
 
     Atom type ``piston_type`` is the piston (group 1), every other type the
-    bed. The lateral width is the x extent of the box (it must equal the z
-    extent). Pressures and packing are not in a data file: they read NaN
-    until measured. ``material`` defaults to the paper's LL chondrite with
-    the file's density.
+    bed; the wall is the plane y = 0. The lateral width is the x extent of the
+    box (it must equal the z extent). P_c is ``confining_pressure`` (Pa) if
+    given, else the measured piston pressure (``info["confining_pressure_source"]``
+    says which). A Velocities section is not used (a column starts at rest);
+    its largest speed is kept as ``info["file_max_speed"]`` (m/s).
+    ``material`` defaults to the paper's LL chondrite with the file's density.
     """
     path = Path(path)
     try:
@@ -164,13 +169,20 @@ def read_lammps_data(path, material: Material | None = None, confining_pressure:
     radius = table[:, 2] / 2
     if np.any(radius <= 0):
         raise ValueError(f"{path}: non-positive diameter in the Atoms section")
-    group = (table[:, 1].astype(int) == piston_type).astype(np.int64)
+    types = table[:, 1].astype(int)
+    if not np.any(types == piston_type) or np.all(types == piston_type):
+        raise ValueError(f"{path}: atom types {sorted(set(types.tolist()))}, and piston_type = {piston_type} "
+                         f"{'is every atom' if np.all(types == piston_type) else 'has no atoms'}: name the type "
+                         "of the piston spheres, e.g. load_column(path, piston_type=3) or --piston-type 3")
+    group = (types == piston_type).astype(np.int64)
     if material is None:
         material = Material(2.1e10, 0.25, float(np.median(table[:, 3])))
-    return Column(position=position, radius=radius, group=group, width=width,
-                  confining_pressure=float(confining_pressure), wall_pressure=np.nan, piston_pressure=np.nan,
-                  packing_fraction=np.nan, bed_height=np.nan, coordination=np.nan, residual_force=np.nan,
-                  material=material, seed=-1, info={"source": str(path)})
+    info = {"source": str(path)}
+    velocities = sections.get("Velocities", {"rows": []})["rows"]
+    if velocities:
+        speeds = np.linalg.norm(np.array([[float(v) for v in r[1:4]] for r in velocities]), axis=1)
+        info["file_max_speed"] = float(speeds.max())
+    return measured_column(position, radius, group, width, material, confining_pressure, info)
 
 
 def write_lammps_dump(path, position, radius, velocity=None, group=None, width: float | None = None,

@@ -29,9 +29,12 @@ def shipped_columns() -> list[str]:
     return sorted(p.name[:-4] for p in data.iterdir() if p.name.startswith("seed-") and p.name.endswith(".npz"))
 
 
-def load_column(name_or_path) -> Column:
+def load_column(name_or_path, *, piston_type: int = 2, confining_pressure: float | None = None) -> Column:
     """A shipped column by name (e.g. ``"seed-1000Pa"``), a ``.npz`` written by
-    :func:`jaxwave.io.save_column`, or a LAMMPS data file (type 2 = piston)."""
+    :func:`jaxwave.io.save_column`, or a LAMMPS data file, measured as it loads
+    (:func:`jaxwave.io.read_lammps_data`: atom type ``piston_type`` is the
+    piston; P_c is ``confining_pressure``, Pa, or else the measured piston
+    pressure)."""
     name = str(name_or_path)
     shipped = resources.files("jaxwave") / "data" / f"{name}.npz"
     if not name.endswith(".npz") and shipped.is_file():
@@ -43,4 +46,4 @@ def load_column(name_or_path) -> Column:
                          f"and no such file")
     if path.suffix == ".npz":
         return read_column(path)
-    return read_lammps_data(path)
+    return read_lammps_data(path, confining_pressure=confining_pressure, piston_type=piston_type)

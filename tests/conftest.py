@@ -24,3 +24,16 @@ def jittered_lattice(shape=(5, 8, 5), spacing=0.024, radius_range=(0.0115, 0.012
 @pytest.fixture
 def material():
     return jw.Material(**LL)
+
+
+@pytest.fixture
+def lammps():
+    """The ``lammps`` class of the PyPI module (skips the test without it)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+    if importlib.util.find_spec("lammps") is None:
+        pytest.skip("lammps is not installed")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    from validate_lammps import load_lammps
+    return load_lammps()

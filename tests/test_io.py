@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.column import Column, lattice_bed, piston_layer
+from jaxwave.column import Column, chain_column, lattice_bed, piston_layer
+from jaxwave.drive import shear_layer
 from jaxwave.io import read_column, read_lammps_data, save_column, write_lammps_data, write_lammps_dump
 
 
@@ -33,7 +34,9 @@ def test_lammps_data_round_trip_is_exact(column, tmp_path):
     path = write_lammps_data(column, tmp_path / "c.data")
     text = path.read_text()
     assert "Atoms # sphere" in text and f"{column.n_particles} atoms" in text and "2 atom types" in text
-    back = read_lammps_data(path)
+    with pytest.raises(ValueError, match="the piston carries no load"):     # it sits 1e-4 m above the bed
+        read_lammps_data(path)
+    back = read_lammps_data(path, confining_pressure=1000.0)
     np.testing.assert_array_equal(back.position, column.position)
     np.testing.assert_array_equal(back.radius, column.radius)
     np.testing.assert_array_equal(back.group, column.group)
@@ -118,3 +121,38 @@ def test_piston_is_one_dense_layer_of_quarter_radius_spheres():
     assert np.all(layer[:, 1] == 1.0 + 0.0025 + 1e-4)
     xs = np.unique(layer[:, 0])
     np.testing.assert_allclose(np.diff(xs), 0.005, rtol=1e-12)
+
+
+def test_a_lammps_written_data_file_is_measured_as_it_loads_and_pulses(lammps, tmp_path):
+    """LAMMPS reads and rewrites (``write_data``) a column of Hertz chains that
+    carry exactly P_c = 1 kPa (closed form); loading it measures that."""
+    chains = chain_column(1000.0, n_layers=60)
+    lmp = lammps(cmdargs=["-log", "none", "-screen", "none"])
+    lmp.commands_string(f"""
+units si
+atom_style sphere
+boundary p f p
+read_data {write_lammps_data(chains, tmp_path / "ours.data")}
+write_data {tmp_path / "lammps.data"}
+""")
+    lmp.close()
+    assert "via write_data" in (tmp_path / "lammps.data").read_text().splitlines()[0]
+    column = jw.load_column(tmp_path / "lammps.data")
+    assert column.piston_pressure == pytest.approx(1000.0, rel=1e-6)
+    assert column.wall_pressure == pytest.approx(1000.0, rel=1e-6)
+    assert column.confining_pressure == column.piston_pressure
+    assert column.info["confining_pressure_source"] == "measured piston pressure"
+    piston = column.group == 1
+    assert column.bed_height == np.min(column.position[piston, 1] - column.radius[piston])
+    r, width = 0.01, 3 * 2.2 * 0.01
+    assert column.packing_fraction == pytest.approx(540 * 4 / 3 * np.pi * r**3 / (width**2 * column.bed_height))
+    assert column.coordination == pytest.approx(2 * 59 / 60)      # a chain of 60: 59 grain-grain contacts
+    assert column.residual_force < 1e-6
+    given = jw.load_column(tmp_path / "lammps.data", confining_pressure=500.0)
+    assert given.confining_pressure == 500.0 and given.info["confining_pressure_source"] == "argument"
+    loaded, written = (jw.pulse(c, "P", amplitude=1e-5, duration=2e-3, n_bins=20) for c in (column, chains))
+    assert np.isfinite(loaded.arrival_times()).sum() >= 6
+    np.testing.assert_allclose(loaded.arrival_times(), written.arrival_times())
+    assert shear_layer(column).sum() == 2 * 9              # an S pulse drives two grains under each piston sphere
+    with pytest.raises(ValueError, match="piston_type = 3 has no atoms: name the type of the piston spheres"):
+        jw.load_column(tmp_path / "lammps.data", piston_type=3)
