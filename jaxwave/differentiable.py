@@ -35,8 +35,8 @@ from .drive import PERIOD, pulse_scene
 from .integrate import Engine, Particles, allocate_body_rows, allocate_neighbors, make_engine
 from .material import Material
 from .observe import BinSpec
-from .pulse import DT, DURATION, N_BINS, RECORD_EVERY, PulseResult, pulse
-from .simulate import _particles
+from .pulse import BINNING, DT, DURATION, N_BINS, RECORD_EVERY, PulseResult, pulse
+from .simulate import _bin_options, _particles
 from .wavespeed import FRONT_LEVEL, arrival_times, speed_between, speed_fit
 
 
@@ -135,19 +135,21 @@ class DifferentiablePulse:
 def differentiable_pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD,
                          duration: float = DURATION, dt: float = DT, record_every: int = RECORD_EVERY,
                          n_bins: int = N_BINS, precision: str = "f64", material: Material | None = None,
-                         n_periods: int = 1, shear_depth: float | None = None) -> DifferentiablePulse:
-    """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
-    program; runs it forward once (validating the arguments) to size the rows."""
+                         n_periods: int = 1, shear_depth: float | None = None,
+                         binning: str = BINNING) -> DifferentiablePulse:
+    """The pulse of :func:`jaxwave.pulse` (same arguments; ``binning``
+    "eulerian" or "lagrangian") as a traced program; runs it forward once
+    (validating the arguments) to size the rows."""
     from .seeds import load_column
     from .column import Column
     if not isinstance(column, Column):
         column = load_column(column)
     reference = pulse(column, kind, amplitude, period, duration, dt, record_every, n_bins, precision, material,
-                      n_periods, shear_depth, progress=False)
+                      n_periods, shear_depth, progress=False, binning=binning)
     material = reference.material
     scene = pulse_scene(column, kind, amplitude, period, n_periods, shear_depth, dt)
-    bins = BinSpec(n_bins, column.bed_height, column.group == 0)
-    engine = make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
+    bins = BinSpec(n_bins, column.bed_height, column.group == 0, binning)
+    engine = make_engine(scene, material, dt, record_every=record_every, precision=precision, **_bin_options(bins))
     particles = _particles(engine, scene, bins)
     rows = allocate_neighbors(engine, particles.reference, particles.radius)
     body_rows = allocate_body_rows(engine, particles.reference)

@@ -145,8 +145,9 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
     """Contact forces on all particles at positions ``position`` (N, 3).
 
     ``velocity`` is the (half-step) velocity used by dashpots and friction.
-    ``member_inverse_mass`` (M,) is 1 / the mass of each member's body (0 for
-    a kinematic body, whose motion no force changes). Rows: ``neighbor_idx`` (n_grains, K) and ``body_idx``
+    ``member_inverse_mass`` (M,) is 1 / the mass each member brings to the
+    m_eff of its damped contacts (its body's for a Slab, its own for a
+    Kinematic body, 0 for an immovable one: ``Kinematic.dashpot_mass``). Rows: ``neighbor_idx`` (n_grains, K) and ``body_idx``
     (M, K_b), both padded with ``n_grains``. ``lateral_width``: the period of
     x and z, m (None: not periodic).
     """

@@ -155,10 +155,12 @@ _ENGINES: dict = {}
 
 def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
                 trajectory: bool = False, n_bins: int = 0, precision: str = "f64", skin: float | None = None,
-                capacity_multiplier: float = 1.25) -> Engine:
+                capacity_multiplier: float = 1.25, binning: str = "eulerian",
+                subtract_control: bool = False) -> Engine:
     """The engine of ``scene``'s structure (see module docstring), cached:
     scenes that differ only in positions, velocities and radii (same N,
-    groups, boundaries, largest radius) share one compiled engine."""
+    groups, boundaries, largest radius) share one compiled engine.
+    ``binning`` and ``subtract_control``: see :class:`jaxwave.observe.BinSpec`."""
     rigid = scene.rigid_member
     r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
     lo = min(0.0, float(scene.position[:, 1].min()))
@@ -167,15 +169,16 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
            float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
            float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
            material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
-           capacity_multiplier)
+           capacity_multiplier, binning, subtract_control)
     if key not in _ENGINES:
         _ENGINES[key] = _build_engine(scene, material, dt, record_every, trajectory, n_bins, precision, skin,
-                                      capacity_multiplier)
+                                      capacity_multiplier, binning, subtract_control)
     return _ENGINES[key]
 
 
 def _build_engine(scene: Scene, material: Material, dt: float, record_every: int, trajectory: bool,
-                  n_bins: int, precision: str, skin: float | None, capacity_multiplier: float) -> Engine:
+                  n_bins: int, precision: str, skin: float | None, capacity_multiplier: float, binning: str,
+                  subtract_control: bool) -> Engine:
     dtype = DTYPES[precision]
     rigid = scene.rigid_member
     # Internal order: free grains, driven grains, rigid-body members. The
@@ -224,11 +227,16 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
     def body_masses(m):
         return jax.ops.segment_sum(m[n_grains:], jnp.asarray(body_of_member), num_segments=len(body_ids))
 
-    moved_by_force = np.array([g in slab_ids for g in body_ids], float)   # kinematic bodies: 1/M = 0
+    # What a member brings to a damped contact's m_eff (Kinematic.dashpot_mass, DESIGN.md §8): a
+    # Slab its body's mass; a Kinematic member its own mass, or none ("infinite").
+    dashpot_mass = np.array([scene.groups[g - 1].dashpot_mass for g in body_ids])
+    body_mass_part = np.asarray(dashpot_mass == "body", float)
+    own_mass_part = np.asarray(dashpot_mass == "member")
 
     def member_inverse_mass(m):
         member_body = jnp.asarray(body_of_member)
-        return jnp.asarray(moved_by_force, dtype)[member_body] / body_masses(m)[member_body]
+        of_body = jnp.asarray(body_mass_part, dtype)[member_body] / body_masses(m)[member_body]
+        return jnp.where(jnp.asarray(own_mass_part)[member_body], 1.0 / m[n_grains:], of_body)
 
     def anchors(p: Particles, state_offset, state_velocity, t):
         """Offsets and velocities (G + 1, 3) of every group at time t."""
@@ -381,7 +389,24 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                     body_offset, body_velocity, body_f, neighbors, body_pairs, fire_state, state.step + 1, error)
         return new, c
 
-    def record(state: State, c: Contacts, p: Particles, m) -> Record:
+    def binned_observables(state: State, c: Contacts, p: Particles, m, axis_name):
+        """Bins of the record: grains at their current centres ("eulerian") or
+        their start ones ("lagrangian"); with ``subtract_control``, of each
+        particle's motion and energies less those of the batch's member 0."""
+        y = p.reference[:, 1] if binning == "lagrangian" else state.position[:, 1]
+        per_particle = (state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None,
+                        c.virial)
+        if subtract_control:
+            if axis_name is None:
+                raise ValueError("subtract_control needs a batched run whose member 0 is the control")
+            per_particle = tuple(None if x is None else x - jax.lax.all_gather(x, axis_name)[0]
+                                 for x in per_particle)
+        velocity, omega, pair_energy, wall_energy, virial = per_particle
+        return bin_observables(bin_index(y, p.binned, p.bin_width, n_bins), n_bins, m, 0.4 * m * p.radius**2,
+                               velocity, omega, pair_energy, wall_energy, virial,
+                               p.bin_width * (width**2 if width else np.nan))
+
+    def record(state: State, c: Contacts, p: Particles, m, axis_name=None) -> Record:
         ke = 0.5 * jnp.sum(m * jnp.sum(state.velocity**2, -1))
         rke = (0.5 * jnp.sum(0.4 * m * p.radius**2 * jnp.sum(state.angular_velocity**2, -1))
                if terms.frictional else jnp.zeros((), dtype))
@@ -397,10 +422,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                                             num_segments=len(body_ids))
                         if terms.n_bodies else jnp.zeros((0,), dtype))
         if n_bins:
-            extra["bins"] = bin_observables(
-                bin_index(state.position[:, 1], p.binned, p.bin_width, n_bins), n_bins, m, 0.4 * m * p.radius**2,
-                state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None,
-                c.virial, p.bin_width * (width**2 if width else np.nan))
+            extra["bins"] = binned_observables(state, c, p, m, axis_name)
         return Record(state.step.astype(dtype) * dt, ke, rke, pe, we, ge, c.wall_force,
                       body_contact, c.max_strain, **extra)
 
@@ -415,12 +437,14 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                 s, _ = jax.lax.scan(lambda s, _: (step(s, material, p, m, False, axis_name)[0], None), s, None,
                                     length=record_every - 1)
             s, c = step(s, material, p, m, True, axis_name)
-            return s, record(s, c, p, m)
+            return s, record(s, c, p, m, axis_name)
 
         return jax.lax.scan(jax.checkpoint(one_record) if remat else one_record, state, None, length=n_records)
 
-    def init(material: Material, p: Particles, neighbors, body_pairs: BodyPairs | None) -> tuple[State, Record]:
-        """State at t = 0 (forces evaluated) and its record."""
+    def init(material: Material, p: Particles, neighbors, body_pairs: BodyPairs | None,
+             axis_name: str | None = None) -> tuple[State, Record]:
+        """State at t = 0 (forces evaluated) and its record; ``axis_name``: the
+        batch axis (as ``chunk``'s)."""
         m = masses(material, p)
         position = p.reference
         velocity = p.velocity
@@ -451,10 +475,10 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                       c.wall_history, c.body_history, zeros_b, body_velocity, body_f, neighbors,
                       body_pairs, jnp.asarray([FIRE_ALPHA, 0.0], dtype) if scene.minimize else None,
                       jnp.zeros((), jnp.int32), jnp.asarray([-1, 0, 0], jnp.int32))
-        return state, record(state, c, p, m)
+        return state, record(state, c, p, m, axis_name)
 
     return Engine(terms, float(dt), dtype, record_every, trajectory, n_bins, order, cutoff, skin, body_reach,
-                  neighbor_fns, displacement, jax.jit(init),
+                  neighbor_fns, displacement, jax.jit(init, static_argnames=("axis_name",)),
                   jax.jit(chunk, static_argnames=("n_records", "axis_name", "remat")), forces)
 
 

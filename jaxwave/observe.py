@@ -3,8 +3,12 @@
 The bed between the wall (y = 0) and its top at the start of a run is cut
 into ``n_bins`` equal slices along y; bin 0 here (bin 1 in the paper, the API
 and the CLI) is at the wall, the last next to the piston. A particle counts
-in the bin that holds its centre at the time of the record (as LAMMPS
-``compute chunk/atom bin/1d``); centres above the top count in the last bin.
+in the bin that holds its centre: by default its centre at the time of the
+record ("eulerian": the paper's post-processing of dump files, and LAMMPS
+``compute chunk/atom bin/1d`` with its default ``ids every``), or at the start
+of the run ("lagrangian": each grain keeps its first bin, LAMMPS ``ids
+once``). Centres above the top count in the last bin, below the wall in the
+first.
 Each contact's Hertz energy is split equally between its two particles, so a
 bin's inter-particle energy holds half of each contact that crosses its edge.
 """
@@ -59,16 +63,29 @@ def bin_observables(index, n_bins: int, mass, inertia, velocity, angular_velocit
     return Bins(tke, rke, total(pair_energy), wppe, total(virial) / bin_volume, jnp.maximum(vmax, 0.0))
 
 
+BINNINGS = ("eulerian", "lagrangian")
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class BinSpec:
     """Where the bins are: ``n_bins`` slices of [0, ``height``] m along y,
-    counting the particles where ``members`` (N,) is True (the bed grains)."""
+    counting the particles where ``members`` (N,) is True (the bed grains).
+
+    ``binning``: "eulerian" or "lagrangian" (module docstring).
+    ``subtract_control``: the bins of a batched run hold each particle's
+    motion (velocities) and energies less those of the batch's member 0 (the
+    control: the same column undriven); kinetic energies are those of the
+    velocity differences."""
 
     n_bins: int
     height: float
     members: object
+    binning: str = "eulerian"
+    subtract_control: bool = False
 
     def __post_init__(self):
+        if self.binning not in BINNINGS:
+            raise ValueError(f"binning must be one of {BINNINGS}, got {self.binning!r}")
         if not isinstance(self.n_bins, int) or self.n_bins < 1:
             raise ValueError(f"n_bins must be a positive integer, got {self.n_bins!r}")
         if not self.height > 0:

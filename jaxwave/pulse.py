@@ -18,6 +18,17 @@ arrival times and wave speeds (:mod:`jaxwave.wavespeed`) and pressures:
 A constant-velocity compression's arrivals are where each bin's energy
 crosses half its plateau (1/2) M_bin u^2 (M_bin: the bin's grain mass at
 t = 0); see :mod:`jaxwave.wavespeed`.
+
+Bins count grains by their current centres (``binning="eulerian"``, the
+default: the paper assigns each grain of its dump files "a bin in which its
+center lies", frame by frame) or by their centres at t = 0
+(``"lagrangian"``, LAMMPS ``compute chunk/atom ... ids once``).
+
+``subtract_control=True`` runs the same column undriven (the control) in the
+same batched program and measures the pulse's own motion: every bin
+observable is computed from each particle's velocity and energies less the
+control's (:class:`jaxwave.observe.BinSpec`), so a prepared column's residual
+motion drops out of arrivals, speeds and pressures.
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
+BINNING = "eulerian"      # the paper's (module docstring)
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
 
 
@@ -44,8 +56,10 @@ class PulseResult:
     (T, n_bins) ``tke``, ``rke``, ``ippe``, ``wppe``, ``stress`` and
     ``vmax`` (T, n_bins, 3); ``piston_force`` and ``wall_force`` (T,) N;
     ``bed_height`` m (the binned height); ``material``: the grains';
-    ``run``: the engine's RunResult. Methods taking ``method`` default to
-    "front" for a compression and "peak" for a pulse."""
+    ``run``: the engine's RunResult; ``binning`` and ``subtract_control``:
+    how the bins counted (module docstring; with ``subtract_control`` the
+    piston and wall forces are the pulse's own plus their values at t = 0). Methods taking
+    ``method`` default to "front" for a compression and "peak" for a pulse."""
 
     kind: str
     amplitude: float
@@ -59,6 +73,8 @@ class PulseResult:
     bed_height: float
     material: Material
     run: RunResult
+    binning: str = BINNING
+    subtract_control: bool = False
 
     @property
     def n_bins(self) -> int:
@@ -155,7 +171,8 @@ class PulseResult:
             return None if not np.isfinite(x) else float(x)
 
         return {"kind": self.kind, "amplitude": self.amplitude, "period": self.period,
-                "n_periods": self.n_periods, "confining_pressure": self.confining_pressure,
+                "n_periods": self.n_periods, "binning": self.binning, "subtract_control": self.subtract_control,
+                "confining_pressure": self.confining_pressure,
                 "induced_pressure": number(self.induced_pressure),
                 "induced_pressure_piston": number(self.induced_pressure_piston),
                 "stable_pressure": number(self.stable_pressure),
@@ -206,7 +223,8 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
 def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERIOD, duration: float = DURATION,
           dt: float = DT, record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
           material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
-          progress: bool | None = None, skin: float | None = None) -> PulseResult:
+          progress: bool | None = None, skin: float | None = None, binning: str = BINNING,
+          subtract_control: bool = False) -> PulseResult:
     """Send a pulse into ``column`` (a :class:`Column`, a shipped name such
     as ``"seed-1000Pa"`` or a file path) and record it.
 
@@ -219,18 +237,24 @@ def pulse(column, kind: str = "P", amplitude: float = 1e-3, period: float = PERI
       material: default the column's.
       shear_depth: m of grains under the piston an S pulse drives.
       skin: neighbour skin, m (default 0.2 max radius; see :func:`jaxwave.run`).
+      binning: "eulerian" (default) or "lagrangian" (module docstring).
+      subtract_control: measure v - v_control per grain against the same
+        column undriven, run in the same batched program (module docstring).
     """
     return pulses(column, kind, [amplitude], period, duration, dt, record_every, n_bins, precision, material,
-                  n_periods, shear_depth, progress, batched=False, skin=skin)[0]
+                  n_periods, shear_depth, progress, batched=False, skin=skin, binning=binning,
+                  subtract_control=subtract_control)[0]
 
 
 def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: float = DURATION, dt: float = DT,
            record_every: int = RECORD_EVERY, n_bins: int = N_BINS, precision: str = "f64",
            material: Material | None = None, n_periods: int = 1, shear_depth: float | None = None,
-           progress: bool | None = None, batched: bool = True, skin: float | None = None) -> list[PulseResult]:
+           progress: bool | None = None, batched: bool = True, skin: float | None = None,
+           binning: str = BINNING, subtract_control: bool = False) -> list[PulseResult]:
     """Pulses of one kind and several ``amplitudes`` on one column (arguments
     as :func:`pulse`), run as one ``vmap``-batched program (``batched``) or
-    one after another."""
+    one after another; with ``subtract_control`` the control rides in each
+    program as its first member."""
     from .seeds import load_column
     if not isinstance(column, Column):
         column = load_column(column)
@@ -244,13 +268,31 @@ def pulses(column, kind: str, amplitudes, period: float = PERIOD, duration: floa
     material = column.material if material is None else material
     scenes = [pulse_scene(column, kind, a, period, n_periods, shear_depth, dt) for a in amplitudes]
     fastest = drive_speed(kind, max(amplitudes), period)
-    bins = BinSpec(n_bins, column.bed_height, column.group == 0)
+    bins = BinSpec(n_bins, column.bed_height, column.group == 0, binning, subtract_control)
     options = dict(precision=precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
-    if batched:
-        if skin is not None:
-            raise ValueError("skin is not an option of batched pulses (they use the default)")
-        runs = run_batch(scenes, material, dt, n_steps, record_every, **options)
+    if (batched or subtract_control) and skin is not None:
+        raise ValueError("skin is not an option of batched pulses or of subtract_control (they use the default)")
+    if subtract_control:
+        control = [pulse_scene(column, kind, 0.0, period, n_periods, shear_depth, dt)]
+        batches = [scenes] if batched else [[scene] for scene in scenes]
+        runs, forces = [], []
+        for batch in batches:
+            members = run_batch(control + batch, material, dt, n_steps, record_every, **options)
+            runs += members[1:]
+            forces += [_force_differences(res, members[0]) for res in members[1:]]
     else:
-        runs = [run(scene, material, dt, n_steps, record_every, skin=skin, **options) for scene in scenes]
-    return [PulseResult(kind, a, float(period), int(n_periods), column, res.time, res.bins, res.body_force[:, 0],
-                        res.wall_force, column.bed_height, material, res) for a, res in zip(amplitudes, runs)]
+        if batched:
+            runs = run_batch(scenes, material, dt, n_steps, record_every, **options)
+        else:
+            runs = [run(scene, material, dt, n_steps, record_every, skin=skin, **options) for scene in scenes]
+        forces = [(res.body_force[:, 0], res.wall_force) for res in runs]
+    return [PulseResult(kind, a, float(period), int(n_periods), column, res.time, res.bins, piston, wall,
+                        column.bed_height, material, res, binning, subtract_control)
+            for a, res, (piston, wall) in zip(amplitudes, runs, forces)]
+
+
+def _force_differences(res: RunResult, control: RunResult):
+    """(piston, wall) forces (T,) N of ``res`` less the control's, plus the control's at t = 0
+    (so that a force less its start value is the pulse's own)."""
+    return tuple(x - x_c + x_c[0] for x, x_c in ((res.body_force[:, 0], control.body_force[:, 0]),
+                                                  (res.wall_force, control.wall_force)))

@@ -15,6 +15,7 @@ import numpy as np
 
 # Beyond delta / R_eff = 0.1 the Hertz half-space assumptions no longer hold.
 MAX_RELATIVE_OVERLAP = 0.1
+DASHPOT_MASSES = ("member", "infinite")   # Kinematic.dashpot_mass
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +37,11 @@ class Kinematic:
         and derivatives with respect to them exist.
       release: s: after this time the axes are no longer prescribed (the
         members move freely); None: never. Traced like ``params``.
+      dashpot_mass: what a rigid group's member brings to the m_eff of a
+        damped contact (dashpot and Mindlin damping): "member", its own mass
+        (LAMMPS's convention for atoms on ``fix move``; the default), or
+        "infinite", m_eff = the grain's mass (LAMMPS ``fix freeze`` atoms: an
+        immovable body). Only the dissipative terms depend on it.
     """
 
     displacement: Callable
@@ -43,6 +49,7 @@ class Kinematic:
     rigid: bool = False
     params: tuple = dataclasses.field(default=None, compare=False)
     release: float | None = dataclasses.field(default=None, compare=False)
+    dashpot_mass: str = "member"
 
     def __post_init__(self):
         if not self.axes or set(self.axes) - set("xyz") or len(set(self.axes)) != len(self.axes):
@@ -51,6 +58,10 @@ class Kinematic:
             raise ValueError(f"a rigid Kinematic group must prescribe axes='xyz', got {self.axes!r}")
         if self.rigid and self.release is not None:
             raise ValueError("a rigid Kinematic group cannot be released (release must be None)")
+        if self.dashpot_mass not in DASHPOT_MASSES:
+            raise ValueError(f"dashpot_mass must be one of {DASHPOT_MASSES}, got {self.dashpot_mass!r}")
+        if self.dashpot_mass != "member" and not self.rigid:
+            raise ValueError('dashpot_mass="infinite" needs a rigid group (driven grains damp with their own mass)')
 
     @property
     def takes_params(self) -> bool:
@@ -80,6 +91,7 @@ class Slab:
     params = None
     release = None
     takes_params = False
+    dashpot_mass = "body"        # contacts damp against the body's whole mass (LAMMPS fix rigid)
 
 
 def _as_array(name, value, shape, dtype=np.float64):

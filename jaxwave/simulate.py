@@ -141,6 +141,13 @@ def _overflowed(state: State) -> tuple[bool, bool]:
     return grains, bodies
 
 
+def _bin_options(bins: BinSpec | None) -> dict:
+    """The engine options of ``bins``."""
+    if bins is None:
+        return dict(n_bins=0)
+    return dict(n_bins=bins.n_bins, binning=bins.binning, subtract_control=bins.subtract_control)
+
+
 def _particles(engine: Engine, scene: Scene, bins: BinSpec | None):
     return engine.particles(scene) if bins is None else engine.particles(scene, bins.members,
                                                                           bins.height / bins.n_bins)
@@ -209,9 +216,12 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     if skin is not None and not skin > 0:
         raise ValueError(f"skin must be > 0 m, got {skin}")
     check_timestep(scene, material, dt, impact_speed)
+    if bins is not None and bins.subtract_control:
+        raise ValueError("bins.subtract_control needs a control in the same program: use run_batch "
+                         "with the control as its first scene")
 
     engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
-                         n_bins=0 if bins is None else bins.n_bins, precision=precision, skin=skin)
+                         precision=precision, skin=skin, **_bin_options(bins))
     material = material.astype(engine.dtype)
     particles = _particles(engine, scene, bins)
     start = _time.perf_counter()
@@ -308,8 +318,10 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     """Run scenes of one structure (same N, groups, boundaries: e.g. one column
     under pulses of different amplitudes) as one ``vmap``-batched program,
     sharded over all local devices along the batch. Each result is what
-    :func:`run` gives for that scene (to rounding); ``bins`` applies to all.
-    The members share neighbour-row shapes and rebuild together."""
+    :func:`run` gives for that scene (to rounding); ``bins`` applies to all
+    (with ``bins.subtract_control``, scene 0 is the control the others are
+    measured against). The members share neighbour-row shapes and rebuild
+    together."""
     scenes = list(scenes)
     if not scenes:
         raise ValueError("scenes must hold at least one scene")
@@ -319,11 +331,11 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
         raise ValueError(f"n_steps ({n_steps}) must be a non-negative multiple of record_every ({record_every})")
     for scene in scenes:
         check_timestep(scene, material, dt, impact_speed)
-    n_bins = 0 if bins is None else bins.n_bins
-    engine = make_engine(scenes[0], material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
+    options = _bin_options(bins)
+    engine = make_engine(scenes[0], material, dt, record_every=record_every, precision=precision, **options)
     for scene in scenes[1:]:
-        if make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins,
-                       precision=precision) is not engine:
+        if make_engine(scene, material, dt, record_every=record_every, precision=precision,
+                       **options) is not engine:
             raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
     material = material.astype(engine.dtype)
     members = [_particles(engine, s, bins) for s in scenes]
@@ -335,7 +347,8 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     nbrs, pairs = _batch_rows(engine, particles, None, None, True, True)
     compiled = engine.rows.setdefault("batch", {})   # batched programs, compiled once per engine
     if "init" not in compiled:
-        compiled["init"] = jax.jit(jax.vmap(engine.init, in_axes=(None, 0, 0, 0 if pairs is not None else None)))
+        compiled["init"] = jax.jit(jax.vmap(functools.partial(engine.init, axis_name=BATCH),
+                                            in_axes=(None, 0, 0, 0 if pairs is not None else None), axis_name=BATCH))
     init = compiled["init"]
     while True:
         state, first = init(material, particles, nbrs, pairs)

@@ -93,6 +93,25 @@ def test_rigid_kinematic_piston_reflects_a_grain_at_twice_its_speed(material):
     assert res.body_force.shape == (len(res.time), 1) and res.body_force.max() > 0
 
 
+@pytest.mark.parametrize("dashpot_mass", ["member", "infinite"])
+def test_damped_contact_with_a_kinematic_body_uses_the_members_own_mass(dashpot_mass):
+    """A grain moving at v into a held piston sphere, overlapping by delta:
+    the force on the piston is Hertz + c a m_eff v (LAMMPS viscoelastic),
+    with m_eff = m_g m_p / (m_g + m_p) (LAMMPS, fix move) or m_g ("infinite")."""
+    c, v, delta, r_g, r_p = 3e6, 0.2, 1e-6, 0.0125, 0.0025
+    mat = jw.Material(2.1e10, 0.25, 3200.0, damping="viscoelastic", damping_coefficient=c)
+    pos = np.array([[0.0, 0.0, 0.0], [0.0, r_g + r_p - delta, 0.0]])
+    drive = jw.Kinematic(lambda t: jnp.zeros(3) * t, rigid=True, dashpot_mass=dashpot_mass)
+    scene = jw.Scene(pos, np.array([r_g, r_p]), velocity=np.array([[0.0, v, 0.0], [0.0, 0.0, 0.0]]),
+                     group=np.array([0, 1]), groups=(drive,))
+    m_g, m_p = (3200.0 * 4 / 3 * np.pi * r**3 for r in (r_g, r_p))
+    m_eff = m_g * m_p / (m_g + m_p) if dashpot_mass == "member" else m_g
+    r_eff = r_g * r_p / (r_g + r_p)
+    hertz = 4 / 3 * float(jw.effective_modulus(mat)) * np.sqrt(r_eff) * delta**1.5
+    expected = hertz + c * np.sqrt(r_eff * delta) * m_eff * v
+    assert jw.run(scene, mat, 1e-7, 0).body_force[0, 0] == pytest.approx(expected, rel=1e-9)
+
+
 def test_force_controlled_slab_settles_where_wall_and_slab_forces_balance():
     """A slab pressed with F onto a grain on the wall: at rest both contacts carry F."""
     mat = jw.Material(2.1e10, 0.25, 3200.0, damping="coeff_restitution", damping_coefficient=0.3)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxwave.column import chain_column
+from jaxwave.seeds import load_column
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 pytestmark = [pytest.mark.slow,
@@ -24,3 +25,14 @@ def test_chain_column_pulse_matches_lammps(friction):
     np.testing.assert_allclose(r["arrival_jaxwave"][reached], r["arrival_lammps"][reached], rtol=1e-3)
     np.testing.assert_allclose(r["peak_ke_jaxwave"], r["peak_ke_lammps"], rtol=1e-4)
     assert r["fit_jaxwave"] == pytest.approx(r["fit_lammps"], rel=1e-3)
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_damped_pulse_bed_energy_matches_lammps(friction):
+    """Viscoelastic damping (eta_n0 = 3e6 1/(m s)), frictionless and Mindlin,
+    on a packed seed column: the piston's spheres (LAMMPS ``fix move``) bring
+    their own mass to the dashpots' m_eff in both codes."""
+    from validate_lammps import compare
+    r = compare(load_column("seed-1000Pa"), 1e-3, 42e-6, 1e-3, friction=friction, damping=3e6)
+    assert len(r["time"]) == 251
+    assert r["bed_ke_error"] < 1e-3
