@@ -8,9 +8,14 @@ wave speed, the largest arrival-time difference over the bins both reached
 energy, and the energy drift after the pulse (its spread over its mean).
 Knobs: precision, timestep, neighbour skin, record interval, contact model
 (damping, Mindlin friction with rotation: physics changes, measured the same
-way) and, for S pulses against their own reference, the driven depth.
+way), the bin convention (Lagrangian bins against the default Eulerian ones:
+a change of what is measured) and, for S pulses against their own
+reference, the driven depth.
 
-    python examples/speed_accuracy.py [--column seed-1000Pa] [--duration 2e-3] [--out DIR]
+    python examples/speed_accuracy.py [--column seed-1000Pa] [--duration 2e-3] [--out DIR] [--only TEXT ...]
+
+``--only``: run just the cases whose label contains one of the TEXTs (and
+the references), and merge their rows into an existing ``speed_accuracy.csv``.
 
 Writes ``speed_accuracy.csv``, ``speed_accuracy.json`` and the Pareto plot
 ``speed_accuracy.png`` (wall time against wave-speed error) to ``--out``.
@@ -61,11 +66,29 @@ def errors(res, ref):
             "energy_drift": float(np.ptp(energy[after]) / energy[after].mean())}
 
 
+def merged(path, rows):
+    """The rows of the table at ``path`` with ``rows`` in place of those of the same kind and case
+    (new cases at the end)."""
+    def number(value):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+
+    with open(path, newline="") as f:
+        old = [{k: v if k in ("kind", "case", "warnings") else number(v) for k, v in r.items()}
+               for r in csv.DictReader(f)]
+    new = {(r["kind"], r["case"]): r for r in rows}
+    out = [new.pop((r["kind"], r["case"]), r) for r in old]
+    return out + list(new.values())
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--column", default="seed-1000Pa")
     parser.add_argument("--duration", type=float, default=2e-3)
     parser.add_argument("--out", type=Path, default=Path("speed-accuracy"))
+    parser.add_argument("--only", nargs="+", default=None, help="run only cases whose label contains one of these")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     column = jw.load_column(args.column)
@@ -87,10 +110,14 @@ def main():
              ("P", "records every 16 us", dict(record_every=16)),
              ("P", "damping e = 0.9 (physics)", dict(material=damped)),
              ("P", "Mindlin mu = 0.5 + rotation (physics)", dict(material=mindlin)),
+             ("P", "Lagrangian bins (convention)", dict(binning="lagrangian")),
              ("S", "S reference: depth 2 d, dt 0.25 us", dict(dt=2.5e-7)),
              ("S", "S default: depth 2 d, dt 1 us", dict()),
              ("S", "S depth 1 d", dict(shear_depth=1 * d)),
              ("S", "S depth 4 d", dict(shear_depth=4 * d))]
+    if args.only:
+        chosen = [c for c in cases if any(text in c[1] for text in args.only)]
+        cases = [c for c in cases if "reference" in c[1] and c[0] in {k for k, _, _ in chosen}] + chosen
     rows, refs = [], {}
     print(f"{args.column}, A = 1 mm, {args.duration * 1e3:g} ms\n")
     print("| kind | case | wall s | speed (m/s) | speed error | arrival error (records) | peak KE error | "
@@ -105,6 +132,8 @@ def main():
         print(f"| {kind} | {label} | {seconds:.1f} | {row['speed']:.2f} | {row['speed_error']:.1e} | "
               f"{row['arrival_error_records']:.2f} | {row['peak_ke_error']:.1e} | {row['energy_drift']:.1e} | "
               f"{'yes' if row['warnings'] else ''} |", flush=True)
+    if args.only and (args.out / "speed_accuracy.csv").exists():
+        rows = merged(args.out / "speed_accuracy.csv", rows)
     with open(args.out / "speed_accuracy.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

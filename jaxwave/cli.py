@@ -20,17 +20,22 @@ def _prepare(args):
     print(f"written to {args.out}")
 
 
-def _info(args):
+def _load(args):
+    """The column of ``args.column`` (a LAMMPS data file: ``--piston-type``, ``--confining-pressure``)."""
     from .seeds import load_column
-    print(load_column(args.column).summary())
+    return load_column(args.column, piston_type=args.piston_type, confining_pressure=args.confining_pressure)
+
+
+def _info(args):
+    print(_load(args).summary())
 
 
 def _pulse(args):
     from .plot import plot_energies, plot_envelopes
     from .pulse import pulse
-    res = pulse(args.column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
+    res = pulse(_load(args), kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
                 dt=args.dt, record_every=args.record_every, n_periods=args.n_periods, precision=args.precision,
-                progress=True)
+                progress=True, binning=args.binning, subtract_control=args.subtract_control)
     summary = dict(column=str(args.column), **res.summary())
     text = json.dumps(summary, indent=2)
     if args.json == "-":
@@ -77,7 +82,7 @@ def _sweep(args):
                else args.columns.split(","))
     rows = sweep(columns, [float(a) for a in args.amplitudes.split(",")], args.kinds.split(","),
                  table=table, batch_size=args.batch_size, duration=args.duration, dt=args.dt,
-                 precision=args.precision)
+                 precision=args.precision, binning=args.binning, subtract_control=args.subtract_control)
     print(f"{len(rows)} pulses in {table}")
 
 
@@ -140,6 +145,21 @@ def _fit(args):
                   f"n = {f['n']}")
 
 
+def _column_file_options(parser):
+    parser.add_argument("--piston-type", type=int, default=2, help="LAMMPS data file: the piston's atom type")
+    parser.add_argument("--confining-pressure", type=float, default=None,
+                        help="LAMMPS data file: P_c, Pa (default: the measured piston pressure)")
+
+
+def _measurement_options(parser):
+    parser.add_argument("--binning", choices=("eulerian", "lagrangian"), default="eulerian",
+                        help="grains count in the bin of their current centre (eulerian, the paper's) "
+                             "or of their centre at t = 0 (lagrangian)")
+    parser.add_argument("--subtract-control", action="store_true",
+                        help="measure v - v_control per grain against the same column undriven "
+                             "(run in the same batched program)")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="jaxwave", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -159,6 +179,7 @@ def main(argv=None):
 
     info = sub.add_parser("info", help="print a column's summary")
     info.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
+    _column_file_options(info)
 
     pul = sub.add_parser("pulse", help="send a P or S pulse (or a constant-speed compression) into a column")
     pul.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
@@ -172,6 +193,8 @@ def main(argv=None):
     pul.add_argument("--precision", choices=("f64", "f32"), default="f64")
     pul.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
     pul.add_argument("--plots", default=None, help="folder for the energy and envelope figures")
+    _column_file_options(pul)
+    _measurement_options(pul)
 
     swp = sub.add_parser("sweep", help="every (column, amplitude, kind) pulse, batched, into OUT/sweep.csv")
     swp.add_argument("--pressures", default=None,
@@ -186,6 +209,7 @@ def main(argv=None):
     swp.add_argument("--batch-size", type=int, default=None,
                      help="pulses per batched program (default 1 on CPU, where it is faster; 16 on accelerators)")
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
+    _measurement_options(swp)
 
     com = sub.add_parser("compression", help="constant-velocity compression fronts vs P_c (paper Fig. 2)")
     com.add_argument("--columns", default="seed-0.1Pa,seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",

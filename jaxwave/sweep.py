@@ -79,7 +79,8 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
       batch_size: pulses per batched program (memory grows with it); default
         1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
         16 on accelerators.
-      pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
+      pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
+        binning, subtract_control, ...).
     """
     if batch_size is None:
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
