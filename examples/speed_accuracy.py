@@ -67,18 +67,11 @@ def errors(res, ref):
 
 
 def merged(path, rows):
-    """The rows of the table at ``path`` with ``rows`` in place of those of the same kind and case
-    (new cases at the end)."""
-    def number(value):
-        try:
-            return float(value)
-        except ValueError:
-            return value
-
+    """The rows of the table at ``path`` with the non-reference ``rows`` in place of those of the same
+    kind and case (new cases at the end); the table's reference rows are kept."""
     with open(path, newline="") as f:
-        old = [{k: v if k in ("kind", "case", "warnings") else number(v) for k, v in r.items()}
-               for r in csv.DictReader(f)]
-    new = {(r["kind"], r["case"]): r for r in rows}
+        old = list(csv.DictReader(f))
+    new = {(r["kind"], r["case"]): r for r in rows if "reference" not in r["case"]}
     out = [new.pop((r["kind"], r["case"]), r) for r in old]
     return out + list(new.values())
 
@@ -142,8 +135,8 @@ def main():
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
     for i, row in enumerate(r for r in rows if "reference" not in r["case"]):
-        error = max(row["speed_error"], 1e-7)
-        ax.plot(row["seconds"], error, "s" if row["kind"] == "S" else "o", color=f"C{i % 10}", label=row["case"])
+        error = max(float(row["speed_error"]), 1e-7)
+        ax.plot(float(row["seconds"]), error, "s" if row["kind"] == "S" else "o", color=f"C{i % 10}", label=row["case"])
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("wall time of the pulse (s)")
