@@ -173,7 +173,8 @@ def read_lammps_data(path, material: Material | None = None, confining_pressure:
     if not np.any(types == piston_type) or np.all(types == piston_type):
         raise ValueError(f"{path}: atom types {sorted(set(types.tolist()))}, and piston_type = {piston_type} "
                          f"{'is every atom' if np.all(types == piston_type) else 'has no atoms'}: name the type "
-                         "of the piston spheres, e.g. load_column(path, piston_type=3) or --piston-type 3")
+                         f"of the piston spheres, e.g. load_column(path, piston_type={types.max()}) or "
+                         f"--piston-type {types.max()}")
     group = (types == piston_type).astype(np.int64)
     if material is None:
         material = Material(2.1e10, 0.25, float(np.median(table[:, 3])))

@@ -154,5 +154,6 @@ write_data {tmp_path / "lammps.data"}
     assert np.isfinite(loaded.arrival_times()).sum() >= 6
     np.testing.assert_allclose(loaded.arrival_times(), written.arrival_times())
     assert shear_layer(column).sum() == 2 * 9              # an S pulse drives two grains under each piston sphere
-    with pytest.raises(ValueError, match="piston_type = 3 has no atoms: name the type of the piston spheres"):
+    with pytest.raises(ValueError, match=r"piston_type = 3 has no atoms: name the type of the piston spheres, "
+                                         r"e.g. load_column\(path, piston_type=2\)"):
         jw.load_column(tmp_path / "lammps.data", piston_type=3)
