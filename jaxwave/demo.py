@@ -164,7 +164,7 @@ def main(out: Path):
     """The paper in miniature on the shipped seed columns: Fig. 2, P and S
     pulses at 3 confining pressures, the tables, Figs. 3-7, the fitted laws
     and the verdicts on the paper's claims."""
-    from inverse.powerlaw import fit_power_law_by_kind
+    from .powerlaw import fit_power_law_by_kind
 
     from .compression import SPEEDS, compression_study, report
     from .plot import plot_energies, plot_envelopes, plot_speed_vs_confining, plot_speed_vs_stable
