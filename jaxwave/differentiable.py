@@ -39,7 +39,7 @@ from .observe import BinSpec
 from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .rows import start_rows
-from .simulate import _particles
+from .simulate import _particles, bin_options
 from .wavespeed import FRONT_LEVEL, arrival_times, speed_between, speed_fit
 
 
@@ -130,7 +130,8 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
                          spec: PulseSpec | None = None, material: Material | None = None,
                          **settings) -> DifferentiablePulse:
     """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
-    program; runs it forward once (validating the arguments) to size the rows."""
+    program (``binning`` included; not ``subtract_control``); runs it forward
+    once (validating the arguments) to size the rows."""
     from .seeds import load_column
     from .column import Column
     if not isinstance(column, Column):
@@ -138,9 +139,12 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
     reference = pulse(column, spec=spec, material=material, progress=False)
     scene = spec.scene(column)
-    engine = make_engine(scene, reference.material, spec.dt, record_every=spec.record_every, n_bins=spec.n_bins,
-                         precision=spec.precision, skin=spec.skin)
-    particles = _particles(engine, scene, BinSpec(spec.n_bins, column.bed_height, column.group == 0))
+    if spec.subtract_control:
+        raise ValueError("subtract_control is not an option of differentiable pulses")
+    bins = BinSpec(spec.n_bins, column.bed_height, column.group == 0, spec.binning)
+    engine = make_engine(scene, reference.material, spec.dt, record_every=spec.record_every,
+                         precision=spec.precision, skin=spec.skin, **bin_options(bins))
+    particles = _particles(engine, scene, bins)
     rows, body_rows = start_rows(engine.rows, particles.reference, particles.radius, reference.run.rows)
     n_records = spec.n_steps // spec.record_every
     per_chunk = _records_per_chunk(n_records)

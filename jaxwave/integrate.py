@@ -78,10 +78,13 @@ _ENGINES: dict = {}
 
 def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
                 trajectory: bool = False, n_bins: int = 0, precision: str = "f64", skin: float | None = None,
-                capacity_multiplier: float = 1.25) -> Engine:
+                capacity_multiplier: float = 1.25, binning: str = "eulerian",
+                subtract_control: bool = False) -> Engine:
     """The engine of ``scene``'s structure (see module docstring), cached:
     scenes that differ only in positions, velocities and radii (same N,
-    groups, boundaries, largest radius) share one compiled engine."""
+    groups, boundaries, largest radius) share one compiled engine.
+    ``binning``, ``subtract_control``: see :class:`jaxwave.observe.BinSpec`
+    (a control-subtracting engine runs only batched)."""
     rigid = scene.rigid_member
     r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
     lo = min(0.0, float(scene.position[:, 1].min()))
@@ -90,26 +93,28 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
            float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
            scene.lateral_bounds, float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
            material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
-           capacity_multiplier)
+           capacity_multiplier, binning, subtract_control)
     if key not in _ENGINES:
         _ENGINES[key] = build_engine(scene, material, dt, record_every, trajectory, n_bins, precision, skin,
-                                     capacity_multiplier)
+                                     capacity_multiplier, binning, subtract_control)
     return _ENGINES[key]
 
 
-def observer_of(layout: Layout, dt: float, trajectory: bool, n_bins: int) -> Callable:
+def observer_of(layout: Layout, dt: float, trajectory: bool, n_bins: int, binning: str = "eulerian",
+                subtract_control: bool = False) -> Callable:
     """The observer of a run: energies, contact loads and strain, plus bins
     (``n_bins`` > 0) and the trajectory."""
     chosen = [records.energies(layout), records.contact_loads(layout)]
     if n_bins:
-        chosen.append(records.bins(layout, n_bins))
+        chosen.append(records.bins(layout, n_bins, binning, BATCH if subtract_control else None))
     if trajectory:
         chosen.append(records.trajectory(layout))
     return records.observer(dt, *chosen)
 
 
 def build_engine(scene: Scene, material: Material, dt: float, record_every: int, trajectory: bool,
-                 n_bins: int, precision: str, skin: float | None, capacity_multiplier: float) -> Engine:
+                 n_bins: int, precision: str, skin: float | None, capacity_multiplier: float,
+                 binning: str = "eulerian", subtract_control: bool = False) -> Engine:
     """An uncached :func:`make_engine`."""
     layout = layout_of(scene, material, DTYPES[precision])
     rows = row_spec(layout, scene, skin, capacity_multiplier)
@@ -117,7 +122,8 @@ def build_engine(scene: Scene, material: Material, dt: float, record_every: int,
     steer = fire_fn(jnp.asarray((layout.group == 0)[:, None]), drives.slab_mask, layout.dtype) \
         if layout.minimize else None
     init_fn, step_fn = verlet(layout, force_fn(layout, dt), drives, rows, dt, steer)
-    init, chunk = recorded(layout, init_fn, step_fn, observer_of(layout, dt, trajectory, n_bins), record_every)
+    init, chunk = recorded(layout, init_fn, step_fn,
+                           observer_of(layout, dt, trajectory, n_bins, binning, subtract_control), record_every)
     contacts = contact_forces_fn(layout.terms, dt, layout.lateral_width)
 
     def forces(inputs, material, p, m, with_energy):
@@ -130,7 +136,7 @@ def build_engine(scene: Scene, material: Material, dt: float, record_every: int,
 
     return Engine(layout, rows, float(dt), record_every, trajectory, n_bins, jax.jit(init),
                   jax.jit(chunk, static_argnames=("n_records", "axis_name", "remat")),
-                  jax.jit(jax.vmap(init, in_axes=(None, 0, 0, 0 if layout.n_bodies else None))),
+                  jax.jit(jax.vmap(init, in_axes=(None, 0, 0, 0 if layout.n_bodies else None), axis_name=BATCH)),
                   jax.jit(batch_chunk, static_argnames=("n_records",)), forces)
 
 

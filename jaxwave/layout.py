@@ -128,8 +128,12 @@ def body_masses(layout: Layout, m):
 
 
 def member_inverse_mass(layout: Layout, m):
-    """(M,) 1/kg: 1 / the mass of each member's body (0 for a kinematic body,
-    whose motion no force changes)."""
+    """(M,) 1/kg: 1 / the mass each member brings to the m_eff of its damped
+    contacts (``Kinematic.dashpot_mass``, DESIGN.md §8): its body's for a
+    Slab (LAMMPS fix rigid), its own for a Kinematic body (LAMMPS fix move),
+    none (0) for a Kinematic body with ``dashpot_mass="infinite"``."""
     member_body = jnp.asarray(layout.body_of_member)
-    moved_by_force = np.array([g in layout.slab_ids for g in layout.body_ids], float)
-    return jnp.asarray(moved_by_force, layout.dtype)[member_body] / body_masses(layout, m)[member_body]
+    dashpot_mass = np.array([layout.groups[g - 1].dashpot_mass for g in layout.body_ids])
+    of_body = (jnp.asarray(dashpot_mass == "body", layout.dtype)[member_body]
+               / body_masses(layout, m)[member_body])
+    return jnp.where(jnp.asarray(dashpot_mass == "member")[member_body], 1.0 / m[layout.n_grains:], of_body)

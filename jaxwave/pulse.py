@@ -18,6 +18,17 @@ arrival times and wave speeds (:mod:`jaxwave.wavespeed`) and pressures:
 A constant-velocity compression's arrivals are where each bin's energy
 crosses half its plateau (1/2) M_bin u^2 (M_bin: the bin's grain mass at
 t = 0); see :mod:`jaxwave.wavespeed`.
+
+Bins count grains by their current centres (``binning="eulerian"``, the
+default: the paper assigns each grain of its dump files "a bin in which its
+center lies", frame by frame) or by their centres at t = 0
+(``"lagrangian"``, LAMMPS ``compute chunk/atom ... ids once``).
+
+``subtract_control=True`` runs the same column undriven (the control) in the
+same batched program, as its member 0, and measures the pulse's own motion:
+every bin observable comes from each particle's velocities and energies less
+the control's (:class:`jaxwave.observe.BinSpec`), so a prepared column's
+residual motion drops out of arrivals, speeds and pressures.
 """
 
 from __future__ import annotations
@@ -29,7 +40,7 @@ import numpy as np
 
 from . import checks
 from .column import Column, _hertz_overlap
-from .drive import PERIOD
+from .drive import PERIOD, pulse_scene
 from .material import Material, effective_modulus, hertz_collision_time
 from .observe import Bins, BinSpec, bin_index
 from .pulse_spec import PulseSpec, pulse_spec
@@ -46,8 +57,10 @@ class PulseResult:
     (T, n_bins) ``tke``, ``rke``, ``ippe``, ``wppe``, ``stress`` and
     ``vmax`` (T, n_bins, 3); ``piston_force`` and ``wall_force`` (T,) N;
     ``bed_height`` m (the binned height); ``material``: the grains';
-    ``run``: the engine's RunResult; ``spec``: the pulse's settings. Methods taking ``method`` default to
-    "front" for a compression and "peak" for a pulse."""
+    ``run``: the engine's RunResult; ``spec``: the pulse's settings (with
+    ``spec.subtract_control`` the bins, piston and wall forces are the
+    pulse's own, the forces plus their values at t = 0). Methods taking
+    ``method`` default to "front" for a compression and "peak" for a pulse."""
 
     kind: str
     amplitude: float
@@ -161,7 +174,9 @@ class PulseResult:
             return None if not np.isfinite(x) else float(x)
 
         return {"kind": self.kind, "amplitude": self.amplitude, "period": self.period,
-                "n_periods": self.n_periods, "confining_pressure": self.confining_pressure,
+                "n_periods": self.n_periods, "binning": self.spec.binning if self.spec else None,
+                "subtract_control": bool(self.spec and self.spec.subtract_control),
+                "confining_pressure": self.confining_pressure,
                 "induced_pressure": number(self.induced_pressure),
                 "induced_pressure_piston": number(self.induced_pressure_piston),
                 "stable_pressure": number(self.stable_pressure),
@@ -243,16 +258,32 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
     check_precision(column, spec.precision, material)
     material = column.material if material is None else material
     fastest = drive_speed(spec.kind, max(s.amplitude for s in specs), spec.period)
-    bins = BinSpec(spec.n_bins, column.bed_height, column.group == 0)
+    bins = BinSpec(spec.n_bins, column.bed_height, column.group == 0, spec.binning, spec.subtract_control)
     options = dict(precision=spec.precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
     scenes = [s.scene(column) for s in specs]
-    if batched:
-        if spec.skin is not None:
-            raise ValueError("skin is not an option of batched pulses (they use the default)")
-        runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every, **options)
+    if (batched or spec.subtract_control) and spec.skin is not None:
+        raise ValueError("skin is not an option of batched pulses or of subtract_control (they use the default)")
+    if spec.subtract_control:
+        control = [pulse_scene(column, spec.kind, 0.0, spec.period, spec.n_periods, spec.shear_depth, spec.dt)]
+        runs, forces = [], []
+        for batch in ([scenes] if batched else [[scene] for scene in scenes]):
+            members = run_batch(control + batch, material, spec.dt, spec.n_steps, spec.record_every, **options)
+            runs += members[1:]
+            forces += [_force_differences(res, members[0]) for res in members[1:]]
     else:
-        runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, **options)
-                for scene in scenes]
+        if batched:
+            runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every, **options)
+        else:
+            runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, **options)
+                    for scene in scenes]
+        forces = [(res.body_force[:, 0], res.wall_force) for res in runs]
     return [PulseResult(s.kind, s.amplitude, float(s.period), int(s.n_periods), column, res.time, res.bins,
-                        res.body_force[:, 0], res.wall_force, column.bed_height, material, res, s)
-            for s, res in zip(specs, runs)]
+                        piston, wall, column.bed_height, material, res, s)
+            for s, res, (piston, wall) in zip(specs, runs, forces)]
+
+
+def _force_differences(res: RunResult, control: RunResult):
+    """(piston, wall) forces (T,) N of ``res`` less the control's, plus the control's at t = 0
+    (so that a force less its start value is the pulse's own)."""
+    return tuple(x - x_c + x_c[0] for x, x_c in ((res.body_force[:, 0], control.body_force[:, 0]),
+                                                  (res.wall_force, control.wall_force)))

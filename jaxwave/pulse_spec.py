@@ -15,8 +15,10 @@ import dataclasses
 
 from . import checks
 from .drive import PERIOD, pulse_scene
+from .observe import BINNINGS
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
+BINNING = "eulerian"      # the paper's: see PulseSpec.binning
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +34,12 @@ class PulseSpec:
       shear_depth: m of grains under the piston an S pulse drives (default
         2 max diameters).
       skin: neighbour skin, m (default 0.2 max radius; see :func:`jaxwave.run`).
+      binning: "eulerian" (the default: a grain counts in the bin that holds
+        its centre at each record, as the paper assigns the grains of its dump
+        files) or "lagrangian" (the bin of its centre at t = 0).
+      subtract_control: measure the pulse's own motion, v - v_control per
+        grain, against the same column undriven, run in the same batched
+        program (:func:`jaxwave.pulse.pulses`).
     """
 
     kind: str = "P"
@@ -45,9 +53,12 @@ class PulseSpec:
     n_periods: int = 1
     shear_depth: float | None = None
     skin: float | None = None
+    binning: str = BINNING
+    subtract_control: bool = False
 
     def __post_init__(self):
         checks.pulse_spec_fields(self)
+        checks.one_of("binning", self.binning, BINNINGS)
 
     @property
     def n_steps(self) -> int:

@@ -71,15 +71,24 @@ def contact_loads(layout: Layout) -> Callable:
     return observe
 
 
-def bins(layout: Layout, n_bins: int) -> Callable:
-    """The per-bin observables of :mod:`jaxwave.observe` over ``n_bins`` bins."""
+def bins(layout: Layout, n_bins: int, binning: str = "eulerian", control_axis: str | None = None) -> Callable:
+    """The per-bin observables of :mod:`jaxwave.observe` over ``n_bins`` bins:
+    grains at their current centres ("eulerian") or their start ones
+    ("lagrangian"); with ``control_axis`` (a batch's vmap axis), of each
+    particle's velocities and energies less those of the batch's member 0."""
     terms, width = layout.terms, layout.lateral_width
 
     def observe(state, c, p, m):
+        y = p.reference[:, 1] if binning == "lagrangian" else state.position[:, 1]
+        per_particle = (state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None,
+                        c.virial)
+        if control_axis is not None:
+            per_particle = tuple(None if x is None else x - jax.lax.all_gather(x, control_axis)[0]
+                                 for x in per_particle)
+        velocity, omega, pair_energy, wall_energy, virial = per_particle
         return dict(bins=bin_observables(
-            bin_index(state.position[:, 1], p.binned, p.bin_width, n_bins), n_bins, m, 0.4 * m * p.radius**2,
-            state.velocity, state.angular_velocity, c.pair_energy, c.wall_energy if terms.wall else None,
-            c.virial, p.bin_width * (width**2 if width else np.nan)))
+            bin_index(y, p.binned, p.bin_width, n_bins), n_bins, m, 0.4 * m * p.radius**2, velocity, omega,
+            pair_energy, wall_energy, virial, p.bin_width * (width**2 if width else np.nan)))
 
     return observe
 

@@ -171,6 +171,13 @@ def run_warnings(result: RunResult, start: Scene, material: Material, dt: float)
     return tuple(out)
 
 
+def bin_options(bins: BinSpec | None) -> dict:
+    """The engine options (:func:`jaxwave.integrate.make_engine`) of ``bins``."""
+    if bins is None:
+        return dict(n_bins=0)
+    return dict(n_bins=bins.n_bins, binning=bins.binning, subtract_control=bins.subtract_control)
+
+
 def _particles(engine: Engine, scene: Scene, bins: BinSpec | None):
     return engine.particles(scene) if bins is None else engine.particles(scene, bins.members,
                                                                           bins.height / bins.n_bins)
@@ -224,9 +231,12 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
     if rows is not None and neighbor_capacity is not None:
         raise ValueError("give rows or neighbor_capacity, not both")
     check_timestep(scene, material, dt, impact_speed)
+    if bins is not None and bins.subtract_control:
+        raise ValueError("bins.subtract_control needs a control in the same program: use run_batch "
+                         "with the control as its first scene")
 
     engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
-                         n_bins=0 if bins is None else bins.n_bins, precision=precision, skin=skin)
+                         precision=precision, skin=skin, **bin_options(bins))
     material = material.astype(engine.dtype)
     p = _particles(engine, scene, bins)
     start = _time.perf_counter()
@@ -284,12 +294,14 @@ def _result(engine: Engine, start: Scene, material: Material, state: State, reco
     return dataclasses.replace(result, warnings=run_warnings(result, start, material, engine.dt))
 
 
-def _batch_engine(scenes, material: Material, dt: float, record_every: int, n_bins: int, precision: str):
+def _batch_engine(scenes, material: Material, dt: float, record_every: int, bins: BinSpec | None,
+                  precision: str):
     """The one engine of a batch's scenes (a ValueError if they differ in structure)."""
-    engine = make_engine(scenes[0], material, dt, record_every=record_every, n_bins=n_bins, precision=precision)
+    options = bin_options(bins)
+    engine = make_engine(scenes[0], material, dt, record_every=record_every, precision=precision, **options)
     for scene in scenes[1:]:
-        if make_engine(scene, material, dt, record_every=record_every, n_bins=n_bins,
-                       precision=precision) is not engine:
+        if make_engine(scene, material, dt, record_every=record_every, precision=precision,
+                       **options) is not engine:
             raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
     return engine
 
@@ -304,7 +316,9 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     """Run scenes of one structure (same N, groups, boundaries: e.g. one column
     under pulses of different amplitudes) as one ``vmap``-batched program,
     sharded over all local devices along the batch. Each result is what
-    :func:`run` gives for that scene (to rounding); ``bins`` applies to all.
+    :func:`run` gives for that scene (to rounding); ``bins`` applies to all
+    (with ``bins.subtract_control``, scene 0 is the control the others are
+    measured against).
     The members share neighbour-row shapes and rebuild together."""
     scenes = list(scenes)
     if not scenes:
@@ -312,7 +326,7 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     _check_run_arguments(precision, n_steps, record_every, None)
     for scene in scenes:
         check_timestep(scene, material, dt, impact_speed)
-    engine = _batch_engine(scenes, material, dt, record_every, 0 if bins is None else bins.n_bins, precision)
+    engine = _batch_engine(scenes, material, dt, record_every, bins, precision)
     material = material.astype(engine.dtype)
     members = [_particles(engine, s, bins) for s in scenes]
     p = shard_batch(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members))

@@ -34,16 +34,16 @@ from .pulse_spec import PulseSpec
 RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit",
            "induced_pressure", "induced_pressure_piston", "stable_pressure", "n_particles", "n_steps", "seconds",
            "arrival_times")
-# Settings that change a row's result; "binning" and "member" read their
-# defaults ("eulerian", 0) until PulseSpec has them.
+# Settings that change a row's result; a table written without one of them
+# reads as its default (FALLBACK_DEFAULTS).
 FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
 INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
-TEXT_SETTINGS = ("precision", "material", "binning")
+TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control")
 SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision", "material", "n_bins", "binning",
-            "friction", "shear_depth", "member")
+            "subtract_control", "friction", "shear_depth", "member")
 COLUMNS = RESULTS + SETTINGS
 TEXT = ("column", "kind") + TEXT_SETTINGS
-FALLBACK_DEFAULTS = {"binning": "eulerian", "member": 0}
+FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "member": 0}
 PER_PULSE = ("kind", "amplitude")      # PulseSpec fields the sweep sets itself
 
 
@@ -179,7 +179,8 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
       batch_size: pulses per batched program (memory grows with it); default
         1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
         16 on accelerators.
-      pulse_options: as :func:`jaxwave.pulse` (duration, dt, period, ...).
+      pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
+        binning, subtract_control, ...).
     """
     columns = [columns] if isinstance(columns, (str, Path, Column)) else list(columns)
     kinds = [kinds] if isinstance(kinds, str) else list(kinds)

@@ -78,3 +78,16 @@ def no_runs(monkeypatch):
         raise AssertionError("a pulse ran before the input was checked")
     for module, name in (("jaxwave.pulse", "run"), ("jaxwave.pulse", "run_batch"), ("jaxwave.sweep", "pulses")):
         monkeypatch.setattr(importlib.import_module(module), name, refuse)
+
+
+@pytest.fixture
+def lammps():
+    """The ``lammps`` class of the PyPI module (skips the test without it)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+    if importlib.util.find_spec("lammps") is None:
+        pytest.skip("lammps is not installed")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    from validate_lammps import load_lammps
+    return load_lammps()
