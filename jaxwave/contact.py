@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from . import vec
 from .material import Material, effective_modulus, effective_shear_modulus
 
 
@@ -98,38 +99,37 @@ def mindlin_force(material: Material, overlap, r_eff, m_eff, normal, contact_vel
     xi is reset to -(F_t + eta_t v_t) / k_t. Contacts that are not touching
     have zero force and zero history.
 
+    Vectors are component tuples (:mod:`jaxwave.vec`) of arrays shaped like
+    ``overlap``: XLA fuses the whole chain into a few loops over the contacts.
+
     Args:
-      normal: (..., 3) unit vector from the partner to i.
-      contact_velocity: (..., 3) velocity of i's surface relative to the
-        partner's at the contact point, m/s.
-      normal_force_magnitude: (...) the signed normal force of ``normal_force``.
-      history: (..., 3) xi from the previous step.
+      normal: unit vector from the partner to i.
+      contact_velocity: velocity of i's surface relative to the partner's at
+        the contact point, m/s.
+      normal_force_magnitude: the signed normal force of ``normal_force``.
+      history: xi from the previous step.
     """
     touching = overlap > 0
-    v_t = contact_velocity - jnp.sum(contact_velocity * normal, -1, keepdims=True) * normal
-    old_len2 = jnp.sum(history * history, -1, keepdims=True)
-    projected = history - jnp.sum(history * normal, -1, keepdims=True) * normal
-    new_len2 = jnp.sum(projected * projected, -1, keepdims=True)
+    v_t = vec.sub(contact_velocity, vec.scale(vec.dot(contact_velocity, normal), normal))
+    old_len2 = vec.dot(history, history)
+    projected = vec.sub(history, vec.scale(vec.dot(history, normal), normal))
+    new_len2 = vec.dot(projected, projected)
     keep = new_len2 > 0
     scale = jnp.where(keep, jnp.sqrt(jnp.where(keep, old_len2, 0.0) / jnp.where(keep, new_len2, 1.0)), 0.0)
-    xi = projected * scale + v_t * dt
+    xi = vec.add(vec.scale(scale, projected), vec.scale(dt, v_t))
 
     k_t = 8.0 * effective_shear_modulus(material) * contact_radius(overlap, r_eff)
-    if material.damping is None:
-        damping_part = jnp.zeros_like(v_t)
-    else:
+    f_t = vec.scale(-k_t, xi)
+    if material.damping is not None:
         eta_t = material.tangential_damping * normal_damping_coefficient(material, overlap, r_eff, m_eff)
-        damping_part = eta_t[..., None] * v_t
-    f_t = -k_t[..., None] * xi - damping_part
+        f_t = vec.sub(f_t, vec.scale(eta_t, v_t))
 
-    f_len2 = jnp.sum(f_t * f_t, -1)
+    f_len2 = vec.dot(f_t, f_t)
     cap = material.friction * jnp.abs(normal_force_magnitude)
     sliding = f_len2 > cap * cap
     ratio = jnp.where(sliding, cap / jnp.sqrt(jnp.where(sliding, f_len2, 1.0)), 1.0)
-    f_t = f_t * ratio[..., None]
-    k_safe = jnp.where(touching, k_t, 1.0)[..., None]
-    xi = jnp.where(sliding[..., None], -(f_t + damping_part) / k_safe, xi)
-
-    f_t = jnp.where(touching[..., None], f_t, 0.0)
-    xi = jnp.where(touching[..., None], xi, 0.0)
-    return f_t, xi
+    f_t = vec.scale(ratio, f_t)
+    k_safe = jnp.where(touching, k_t, 1.0)
+    reset = f_t if material.damping is None else vec.add(f_t, vec.scale(eta_t, v_t))
+    xi = vec.where(sliding, tuple(-x / k_safe for x in reset), xi)
+    return vec.where(touching, f_t, 0.0), vec.where(touching, xi, 0.0)

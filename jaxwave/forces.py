@@ -67,36 +67,73 @@ def _row_sums_jvp(primals, tangents):
     return row_sums(xs), tuple(jnp.sum(t, 1) for t in ts)   # plain sums: reverse mode transposes them
 
 
-def cross(a, b):
-    """a x b over the last axis (written out: ``jnp.cross`` is slow on CPU)."""
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return jnp.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], -1)
-
-
 def _pair_terms(material, dt, terms, dr, r_i, r_j, m_eff, v_rel, w_i, w_j, history, with_energy):
-    """Force on i (..., 3), torque on i, new history and energy of a batch of
-    contacts given from i's side (``dr = r_i - r_j``)."""
-    dist = jnp.sqrt(jnp.sum(dr * dr, -1))
+    """Force on i, moment, new history (component tuples, :mod:`jaxwave.vec`),
+    energy, strain and overlap of a batch of contacts given from i's side
+    (``dr = r_i - r_j``). The torque of the tangential force on either
+    partner is its lever arm (R - delta / 2) times ``moment`` = -n x F_t."""
+    dist = jnp.sqrt(vec.dot(dr, dr))
     inv_dist = 1.0 / dist
-    normal = dr * inv_dist[..., None]
+    normal = vec.scale(inv_dist, dr)
     overlap = r_i + r_j - dist
     r_eff = r_i * r_j / (r_i + r_j)
-    v_n = jnp.sum(v_rel * normal, -1) if terms.damped else None
+    v_n = vec.dot(v_rel, normal) if terms.damped else None
     f_n = normal_force(material, overlap, r_eff, m_eff, v_n)
-    force = (f_n * inv_dist)[..., None] * dr
-    torque = new_history = None
+    force = vec.scale(f_n * inv_dist, dr)
+    moment = new_history = None
     if terms.frictional:
-        spin = r_i[..., None] * w_i + r_j[..., None] * w_j
-        contact_velocity = v_rel - cross(spin, normal)
+        spin = vec.add(vec.scale(r_i, w_i), vec.scale(r_j, w_j))
+        contact_velocity = vec.sub(v_rel, vec.cross(spin, normal))
         f_t, new_history = mindlin_force(material, overlap, r_eff, m_eff, normal, contact_velocity,
                                          f_n, history, dt)
-        force = force + f_t
-        lever = jnp.where(overlap > 0, r_i - 0.5 * overlap, 0.0)
-        torque = -lever[..., None] * cross(normal, f_t)
+        force = vec.add(force, f_t)
+        moment = vec.scale(-1.0, vec.cross(normal, f_t))
     energy = hertz_energy(overlap, r_eff, effective_modulus(material)) if with_energy else None
     strain = _max_strain(overlap, r_eff) if with_energy else None
-    return force, torque, new_history, energy, strain
+    return force, moment, new_history, energy, strain, overlap
+
+
+def _lever(radius, overlap):
+    return jnp.where(overlap > 0, radius - 0.5 * overlap, 0.0)
+
+
+def _frictional_pairs(material, dt, terms, rows, gpos, gvel, gw, grad, gmass, history, lateral_width,
+                      with_energy):
+    """The grain rows of a frictional scene, each contact evaluated once (on
+    the pair list of :func:`jaxwave.neighbors.pair_layout`) and gathered back
+    into both rows, which are then reduced as in the frictionless kernel.
+
+    Returns force, torque (n, 3), the history (n, K, 3) (kept in the slots of
+    the pairs' lower-index grains, zero in their mirror slots), pair energy
+    and virial (n,) and the largest strain (None without energies)."""
+    n, k = rows.idx.shape
+    real = rows.pair_slot < n * k
+    slot = jnp.minimum(rows.pair_slot, n * k - 1)
+    i = jnp.where(real, slot // k, 0)
+    j = jnp.where(real, rows.idx.reshape(-1)[slot], n)
+    dx, dy, dz = vec.sub(vec.gathered(gpos, i), vec.gathered(gpos, j))
+    dr = (minimum_image(dx, lateral_width), dy, minimum_image(dz, lateral_width))
+    r_i, r_j = grad[i], grad[j]
+    f, moment, xi, u, strain, overlap = _pair_terms(
+        material, dt, terms, dr, r_i, r_j, 1.0 / (1.0 / gmass[i] + 1.0 / gmass[j]),
+        vec.sub(vec.gathered(gvel, i), vec.gathered(gvel, j)), vec.gathered(gw, i), vec.gathered(gw, j),
+        vec.gathered(history.reshape(-1, 3), slot), with_energy)
+    zero = jnp.zeros((1,), dr[1].dtype)
+
+    def both_sides(on_i, on_j):
+        """(n, K) values of each slot, from the pair's values on i and on j."""
+        return jnp.concatenate([on_i, on_j, zero])[rows.slot_pair]
+
+    lever_i, lever_j = _lever(r_i, overlap), _lever(r_j, overlap)
+    sums = [both_sides(c, -c) for c in f] + [both_sides(lever_i * c, lever_j * c) for c in moment]
+    if with_energy:
+        half_u, half_virial = 0.5 * u, 0.5 * f[1] * dr[1]
+        sums += [both_sides(half_u, half_u), both_sides(half_virial, half_virial)]
+    sums = row_sums(tuple(sums))
+    own = vec.stacked(tuple(jnp.concatenate([c, jnp.zeros((c.shape[0] + 1,), c.dtype)])[rows.slot_pair]
+                            for c in xi))
+    pair_energy, virial = (sums[6], sums[7]) if with_energy else (None, None)
+    return vec.stacked(sums[:3]), vec.stacked(sums[3:6]), own, pair_energy, virial, strain
 
 
 def _frictionless_rows(material, terms, position, velocity, radius, mass, gpos, gvel, grad, gmass, j,
@@ -140,14 +177,15 @@ def _max_strain(overlap, r_eff):
 
 
 def contact_forces(material: Material, dt, terms: Terms, position, velocity, angular_velocity,
-                   radius, mass, neighbor_idx, history, wall_history, body_idx, body_history,
+                   radius, mass, rows, history, wall_history, body_idx, body_history,
                    member_inverse_mass, lateral_width, with_energy: bool) -> Contacts:
     """Contact forces on all particles at positions ``position`` (N, 3).
 
     ``velocity`` is the (half-step) velocity used by dashpots and friction.
     ``member_inverse_mass`` (M,) is 1 / the mass of each member's body (0 for
-    a kinematic body, whose motion no force changes). Rows: ``neighbor_idx`` (n_grains, K) and ``body_idx``
-    (M, K_b), both padded with ``n_grains``. ``lateral_width``: the period of
+    a kinematic body, whose motion no force changes). Rows: ``rows``, the
+    grains' :class:`jaxwave.neighbors.GrainRows` (idx (n_grains, K)), and
+    ``body_idx`` (M, K_b), both padded with ``n_grains``. ``lateral_width``: the period of
     x and z, m (None: not periodic).
     """
     n = terms.n_grains
@@ -162,22 +200,14 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
           if terms.frictional else None)
 
     # Grain rows: gather the partners, reduce along the row.
-    j = neighbor_idx
     if terms.frictional:
-        dr = displacement(position[:n, None, :], gpos[j])
-        f, tq, history, u, strain = _pair_terms(
-            material, dt, terms, dr, radius[:n, None], grad[j],
-            1.0 / (1.0 / mass[:n, None] + 1.0 / gmass[j]), velocity[:n, None, :] - gvel[j],
-            angular_velocity[:n, None, :], gw[j], history, with_energy)
-        force = jnp.sum(f, 1)
-        torque = jnp.sum(tq, 1)
-        pair_energy = 0.5 * jnp.sum(u, 1) if with_energy else None
-        virial = 0.5 * jnp.sum(f[..., 1] * dr[..., 1], 1) if with_energy else None
+        force, torque, history, pair_energy, virial, strain = _frictional_pairs(
+            material, dt, terms, rows, gpos, gvel, gw, grad, gmass, history, lateral_width, with_energy)
     else:
         torque = None
         force, pair_energy, virial, strain = _frictionless_rows(
-            material, terms, position, velocity, radius, mass, gpos, gvel, grad, gmass, j, lateral_width,
-            with_energy)
+            material, terms, position, velocity, radius, mass, gpos, gvel, grad, gmass, rows.idx,
+            lateral_width, with_energy)
 
     wall_energy = None
     wall_force = jnp.zeros((), dtype)
@@ -186,16 +216,18 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
         # The wall is the limit R_j, m_j -> inf: R_eff = R_i, m_eff = m_i.
         overlap = radius[:n] - y
         r_i = radius[:n]
-        normal = jnp.zeros_like(position[:n]).at[:, 1].set(1.0)
         v_n = velocity[:n, 1]
         f_n = normal_force(material, overlap, r_i, mass[:n], v_n)
-        fw = f_n[:, None] * normal
+        fw = vec.stacked((jnp.zeros_like(f_n), f_n, jnp.zeros_like(f_n)))
         if terms.frictional:
-            contact_velocity = velocity[:n] - cross(r_i[:, None] * angular_velocity[:n], normal)
+            normal = (jnp.zeros_like(y), jnp.ones_like(y), jnp.zeros_like(y))
+            spin = vec.scale(r_i, vec.of(angular_velocity[:n]))
+            contact_velocity = vec.sub(vec.of(velocity[:n]), vec.cross(spin, normal))
             f_t, wall_history = mindlin_force(material, overlap, r_i, mass[:n], normal, contact_velocity,
-                                              f_n, wall_history, dt)
-            fw = fw + f_t
-            torque = torque - jnp.where(overlap > 0, r_i, 0.0)[:, None] * cross(normal, f_t)
+                                              f_n, vec.of(wall_history), dt)
+            fw = fw + vec.stacked(f_t)
+            torque = torque - jnp.where(overlap > 0, r_i, 0.0)[:, None] * vec.stacked(vec.cross(normal, f_t))
+            wall_history = vec.stacked(wall_history)
         force = force + fw
         wall_force = jnp.sum(f_n)
         if with_energy:
@@ -207,16 +239,21 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
         k = body_idx
         members = position[n:]
         dr_b = displacement(gpos[k], members[:, None, :])
-        fb, tqb, body_history, ub, body_strain = _pair_terms(
-            material, dt, terms, dr_b, grad[k], radius[n:, None],
-            1.0 / (1.0 / gmass[k] + member_inverse_mass[:, None]), gvel[k] - velocity[n:, None, :],
-            gw[k] if terms.frictional else None,
-            jnp.zeros_like(gw[k]) if terms.frictional else None, body_history, with_energy)
+        fb, moment_b, body_history, ub, body_strain, overlap_b = _pair_terms(
+            material, dt, terms, vec.of(dr_b), grad[k], radius[n:, None],
+            1.0 / (1.0 / gmass[k] + member_inverse_mass[:, None]), vec.of(gvel[k] - velocity[n:, None, :]),
+            vec.of(gw[k]) if terms.frictional else None,
+            (0.0, 0.0, 0.0) if terms.frictional else None,
+            vec.of(body_history) if terms.frictional else None, with_energy)
+        fb = vec.stacked(fb)
+        if terms.frictional:
+            body_history = vec.stacked(body_history)
         flat = k.reshape(-1)
         on_grains = jax.ops.segment_sum(fb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
         force = force + on_grains
         force = jnp.concatenate([force, -jnp.sum(fb, 1)])
         if terms.frictional:
+            tqb = _lever(grad[k], overlap_b)[..., None] * vec.stacked(moment_b)
             torque = torque + jax.ops.segment_sum(tqb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
             torque = jnp.concatenate([torque, jnp.zeros_like(members)])
         if with_energy:

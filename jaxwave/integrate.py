@@ -280,8 +280,8 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
         return on_tail(omega, lambda w: jnp.where(held, 0.0, w))
 
     def forces(state_like, material, p: Particles, m, with_energy):
-        position, velocity, omega, history, wall_history, body_history, nbr_idx, body_idx = state_like
-        return contact_forces(material, dt, terms, position, velocity, omega, p.radius, m, nbr_idx,
+        position, velocity, omega, history, wall_history, body_history, rows, body_idx = state_like
+        return contact_forces(material, dt, terms, position, velocity, omega, p.radius, m, rows,
                               history, wall_history, body_idx, body_history,
                               member_inverse_mass(m) if terms.n_bodies else None,
                               width, with_energy)
@@ -353,7 +353,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
                 body_history = jax.lax.cond(
                     rebuilt, lambda h: remap_history(state.body_pairs.idx, body_pairs.idx, h, n_grains),
                     lambda h: h, body_history)
-        c = forces((position, v_half, omega, history, state.wall_history, body_history, neighbors.idx,
+        c = forces((position, v_half, omega, history, state.wall_history, body_history, neighbors,
                     body_pairs.idx if terms.n_bodies else None), material, p, m, with_energy)
         f, body_f = total_force(c, v_half, m, t)
         velocity = v_half + (0.5 * dt) * f / m[:, None]
@@ -442,7 +442,7 @@ def _build_engine(scene: Scene, material: Material, dt: float, record_every: int
             wall_history = jnp.zeros((n_grains, 3), dtype)
             if terms.n_bodies:
                 body_history = jnp.zeros(body_pairs.idx.shape + (3,), dtype)
-        c = forces((position, velocity, omega, history, wall_history, body_history, neighbors.idx,
+        c = forces((position, velocity, omega, history, wall_history, body_history, neighbors,
                     body_pairs.idx if terms.n_bodies else None), material, p, m, True)
         # Contacts start with no tangential history: do not keep the increment.
         c = c._replace(history=history, wall_history=wall_history, body_history=body_history)

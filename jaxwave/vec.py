@@ -28,6 +28,10 @@ def stacked(v):
     return jnp.stack(v, -1)
 
 
+def add(a, b):
+    return tuple(x + y for x, y in zip(a, b))
+
+
 def sub(a, b):
     return tuple(x - y for x, y in zip(a, b))
 
@@ -39,3 +43,14 @@ def scale(s, a):
 
 def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a, b):
+    """a x b."""
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+
+def where(condition, a, b):
+    """Componentwise ``jnp.where`` (``b`` may be a scalar)."""
+    b = b if isinstance(b, tuple) else (b, b, b)
+    return tuple(jnp.where(condition, x, y) for x, y in zip(a, b))

@@ -24,7 +24,7 @@ def _cluster(material, wall=True):
 
 def _contacts(engine, particles, material, x, rows, with_energy=True):
     mass = material.density * particles.volume
-    return engine.forces((x, jnp.zeros_like(x), None, None, None, None, rows.idx, None),
+    return engine.forces((x, jnp.zeros_like(x), None, None, None, None, rows, None),
                          material, particles, mass, with_energy)
 
 
