@@ -1,17 +1,22 @@
 """jaxwave against LAMMPS, side by side in one process on this machine.
 
 The same seed column (written by jaxwave as a LAMMPS data file), the same
-physics (``pair_style granular hertz/material``, frictionless, then Mindlin
-friction mu = 0.5), dt = 1 us, the same 4000-step 1 mm P pulse with the
-per-bin kinetic energy recorded every 4 steps (LAMMPS: ``compute
-chunk/atom`` + ``fix ave/chunk``). LAMMPS runs with 1 and 2 OpenMP threads,
-jaxwave in f64 and f32; every jaxwave case runs once to compile and is
-timed on the second run. Then a 16-pulse sweep (1 ms pulses): jaxwave
-batched and one by one against LAMMPS running the 16 one after another.
-Last, the cost of each model term in jaxwave (a frictionless scene pays
-nothing for friction, rotation, damping or bins it does not use).
+damped physics (Hertz with a viscoelastic dashpot, eta_n = c a m_eff with
+c = 3e6 1/(m s); frictionless, then Mindlin friction mu = 0.5), dt = 1 us,
+the same 1 mm P pulse with the per-bin kinetic energy recorded every 4 steps
+(LAMMPS: ``compute chunk/atom`` + ``fix ave/chunk``), f64, one LAMMPS thread.
+LAMMPS runs ``pair_style granular hertz/material`` and, frictionless, the
+legacy ``pair_style gran/hertz/history`` (the same force with k_n = 4/3 E_eff,
+gamma_n = c). Every jaxwave case runs once to compile and is timed on the
+next runs; each case is timed ``--repeat`` times, interleaved, best kept.
 
-    python examples/bench_vs_lammps.py [--column seed-1000Pa] [--duration 4e-3] [--sweep-pulses 16]
+Then, in jaxwave only:
+- a batch of 8 pulses of one kind (8 amplitudes): the batched program
+  against the same 8 pulses one by one (throughput ratio);
+- the cost of a gradient: ``jax.grad`` of the fitted wave speed with
+  respect to the material, against the forward run of the same function.
+
+    python examples/bench_vs_lammps.py [--quick] [--column seed-1000Pa] [--duration 4e-3] [--repeat 2]
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ import argparse
 import json
 import os
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import jax
@@ -27,114 +34,181 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import jaxwave as jw  # noqa: E402
-from jaxwave.drive import pulse_scene  # noqa: E402
-from jaxwave.observe import BinSpec  # noqa: E402
+from jaxwave.differentiable import wave_speed_fn  # noqa: E402
+from jaxwave.io import write_lammps_data  # noqa: E402
 from jaxwave.pulse import pulses  # noqa: E402
 from jaxwave.wavespeed import arrival_times, speed_fit  # noqa: E402
-from validate_lammps import lammps_pulse  # noqa: E402
+from validate_lammps import load_lammps, read_ave_chunk  # noqa: E402
 
-AMPLITUDE, PERIOD = 1e-3, 42e-6
-
-
-def jaxwave_pulse(column, material, precision, duration):
-    """(wave speed fitted over the reached bins, seconds of the second run)."""
-    jw.pulse(column, "P", AMPLITUDE, duration=duration, material=material, precision=precision)
-    res = jw.pulse(column, "P", AMPLITUDE, duration=duration, material=material, precision=precision)
-    return res.wave_speed_fit(), res.wall_seconds
+AMPLITUDE, PERIOD, DT, RECORD_EVERY, N_BINS = 1e-3, 42e-6, 1e-6, 4, 25
+DAMPING = 3e6          # viscoelastic eta_n / (a m_eff), 1/(m s)
+FRICTION = 0.5
 
 
-def term_costs(column, steps=1000):
-    """Particle-steps/s of a P-pulse scene with more and more model terms."""
-    base = column.material
-    cases = [("Hertz only", base, False),
-             ("+ bin observables every 4 steps", base, True),
-             ("+ damping (restitution 0.9)", jw.Material(base.youngs_modulus, base.poisson_ratio, base.density,
-                                                          damping="coeff_restitution", damping_coefficient=0.9),
-              True),
-             ("+ Mindlin friction and rotation", jw.Material(base.youngs_modulus, base.poisson_ratio,
-                                                              base.density, friction=0.5,
-                                                              damping="coeff_restitution",
-                                                              damping_coefficient=0.9), True)]
-    scene = pulse_scene(column, "P", AMPLITUDE)
-    out = []
-    for label, material, binned in cases:
-        bins = BinSpec(25, column.bed_height, column.group == 0) if binned else None
-        rates = [jw.run(scene, material, 1e-6, steps, 4, bins=bins, impact_speed=2 * 2 * np.pi * AMPLITUDE / PERIOD,
-                        chunk_steps=steps).particle_steps_per_second for _ in range(3)]
-        out.append((label, max(rates[1:])))      # the first run compiles
-    return out
+def bench_material(column, friction: float) -> jw.Material:
+    m = column.material
+    return jw.Material(m.youngs_modulus, m.poisson_ratio, m.density, friction=friction,
+                       damping="viscoelastic", damping_coefficient=DAMPING)
+
+
+def _contact_commands(material: jw.Material, style: str) -> tuple[str, str]:
+    """The pair style + coefficients and the wall fix's contact model."""
+    e, nu = float(material.youngs_modulus), float(material.poisson_ratio)
+    if style == "legacy":
+        kn = 4.0 / 3.0 * float(jw.effective_modulus(material))
+        model = f"hertz/history {kn!r} 0.0 {DAMPING!r} 0.0 0.0 0"
+        return f"pair_style gran/{model}\npair_coeff * *", model
+    tangential = (f"tangential mindlin NULL 1.0 {material.friction!r}" if material.frictional
+                  else "tangential linear_nohistory 0.0 0.0")
+    model = f"hertz/material {e!r} {DAMPING!r} {nu!r} {tangential} damping viscoelastic"
+    return f"pair_style granular\npair_coeff * * {model}", f"granular {model}"
+
+
+def lammps_pulse(column, material: jw.Material, duration: float, style: str = "granular"):
+    """((times, bin KE), wall seconds) of the damped P pulse in LAMMPS."""
+    work = Path(tempfile.mkdtemp(prefix="jaxwave-bench-"))
+    data = write_lammps_data(column, work / "column.data")
+    pair, wall = _contact_commands(material, style)
+    height, n_steps = float(column.bed_height), int(round(duration / DT / RECORD_EVERY)) * RECORD_EVERY
+    lmp = load_lammps()(cmdargs=["-log", str(work / "log.lammps"), "-screen", "none"])
+    lmp.commands_string(f"""
+units si
+atom_style sphere
+atom_modify map array
+boundary p f p
+comm_modify vel yes
+read_data {data}
+group bed type 1
+group piston type 2
+{pair}
+neighbor {float(0.2 * column.radius[column.group == 0].max())!r} bin
+neigh_modify delay 0 every 1 check yes exclude type 2 2
+timestep {DT!r}
+fix wall bed wall/gran {wall} yplane 0.0 NULL
+fix integrate bed nve/sphere
+variable dy equal "(time*{1 / PERIOD!r} < 1) * (-{AMPLITUDE!r}*sin(2*PI*time/{PERIOD!r}))"
+variable vy equal "(time*{1 / PERIOD!r} < 1) * (-{AMPLITUDE!r}*2*PI/{PERIOD!r}*cos(2*PI*time/{PERIOD!r}))"
+variable zero equal 0.0
+fix drive piston move variable v_zero v_dy v_zero v_zero v_vy v_zero
+compute bins bed chunk/atom bin/1d y 0.0 {height / N_BINS!r} bound y 0.0 {height!r} discard no units box
+compute ke bed ke/atom
+compute rke bed erotate/sphere/atom
+fix perbin bed ave/chunk {RECORD_EVERY} 1 {RECORD_EVERY} bins c_ke c_rke norm none file {work / 'bins.txt'}
+thermo 1000
+""")
+    start = time.perf_counter()
+    lmp.command(f"run {n_steps}")
+    seconds = time.perf_counter() - start
+    lmp.close()
+    return read_ave_chunk(work / "bins.txt", N_BINS, DT), seconds
+
+
+def jaxwave_pulse(column, material, duration):
+    res = jw.pulse(column, "P", AMPLITUDE, duration=duration, material=material)
+    return (res.time, res.bin_kinetic_energy), res.wall_seconds
+
+
+def pulse_rows(column, duration: float, repeat: int):
+    """Rows (code, contacts, style, seconds, rate, fitted speed) and the
+    best LAMMPS granular rates, every case timed ``repeat`` times interleaved."""
+    cases = [("LAMMPS", 0.0, "granular"), ("LAMMPS", 0.0, "legacy"), ("jaxwave", 0.0, "f64"),
+             ("LAMMPS", FRICTION, "granular"), ("jaxwave", FRICTION, "f64")]
+    for friction in (0.0, FRICTION):                                        # compile
+        jaxwave_pulse(column, bench_material(column, friction), duration)
+    best = {}
+    for _ in range(repeat):
+        for code, friction, style in cases:
+            material = bench_material(column, friction)
+            run = (lambda: lammps_pulse(column, material, duration, style)) if code == "LAMMPS" else (
+                lambda: jaxwave_pulse(column, material, duration))
+            (t, ke), seconds = run()
+            key = (code, friction, style)
+            if key not in best or seconds < best[key][0]:
+                best[key] = (seconds, float(speed_fit(arrival_times(t, ke), column.bed_height)))
+    return best
+
+
+def batch_row(column, duration: float, repeat: int, size: int = 8):
+    """(batched s, one-by-one s) of ``size`` damped frictionless P pulses."""
+    material = bench_material(column, 0.0)
+    amplitudes = list(np.geomspace(1e-4, 2e-3, size))
+    for batched in (True, False):             # compile
+        pulses(column, "P", amplitudes if batched else amplitudes[:1], duration=duration, material=material,
+               batched=batched)
+    best = {True: np.inf, False: np.inf}
+    for _ in range(repeat):
+        for batched in (True, False):
+            res = pulses(column, "P", amplitudes, duration=duration, material=material, batched=batched)
+            best[batched] = min(best[batched], sum(r.wall_seconds for r in res))   # a batch splits its wall
+    return best[True], best[False]
+
+
+def gradient_row(column, friction: float, duration: float, repeat: int):
+    """(forward s, gradient s) of the fitted wave speed as a function of the material."""
+    material = bench_material(column, friction)
+    f = wave_speed_fn(column, "P", AMPLITUDE, bins="fit", duration=duration, material=material)
+    forward, gradient = jax.jit(f), jax.jit(jax.grad(f))
+    jax.block_until_ready(forward(material))
+    jax.block_until_ready(gradient(material))
+    best = [np.inf, np.inf]
+    for _ in range(repeat):
+        for k, fn in enumerate((forward, gradient)):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(material))
+            best[k] = min(best[k], time.perf_counter() - start)
+    return tuple(best)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--column", default="seed-1000Pa")
-    parser.add_argument("--duration", type=float, default=4e-3)
-    parser.add_argument("--sweep-pulses", type=int, default=16)
-    parser.add_argument("--sweep-duration", type=float, default=1e-3)
-    parser.add_argument("--only", choices=("pulses", "sweep", "terms"), default=None, help="run one part")
+    parser.add_argument("--duration", type=float, default=4e-3, help="pulse duration, s")
+    parser.add_argument("--batch-duration", type=float, default=1e-3)
+    parser.add_argument("--gradient-duration", type=float, default=1e-3)
+    parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="short runs (about a minute of timing)")
+    parser.add_argument("--only", choices=("pulses", "batch", "gradient"), default=None, help="run one part")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
+    if args.quick:
+        args.duration, args.batch_duration, args.gradient_duration, args.repeat = 1e-3, 2e-4, 4e-4, 1
     column = jw.load_column(args.column)
-    n, steps = column.n_particles, int(round(args.duration / 1e-6))
-    report = {"column": args.column, "n_particles": n, "steps": steps, "cores": os.cpu_count(), "cases": []}
-    print(f"{args.column}: {n} particles, {steps} steps of 1 us, 1 mm P pulse, bins every 4 steps; "
-          f"{os.cpu_count()} cores\n")
-    print("| code | contacts | setting | wall s | particle-steps/s | wave speed, fit (m/s) |")
-    print("|---|---|---|---|---|---|")
-    best_lammps = {}
-    for friction in (0.0, 0.5) if args.only in (None, "pulses") else ():
-        contacts = "frictionless" if friction == 0 else "Mindlin mu = 0.5"
-        for threads in (1, 2):
-            (t, ke), seconds, _ = lammps_pulse(column, AMPLITUDE, PERIOD, args.duration, friction=friction,
-                                               threads=threads)
-            speed = float(speed_fit(arrival_times(t, ke), column.bed_height))
+    n, steps = column.n_particles, int(round(args.duration / DT))
+    print(f"{args.column}: {n} particles, {steps} steps of 1 us, damped 1 mm P pulse (viscoelastic, "
+          f"c = {DAMPING:g} 1/(m s)), bins every {RECORD_EVERY} steps, f64; {os.cpu_count()} cores; "
+          f"jax {jax.__version__}; best of {args.repeat}\n")
+    report = {"column": args.column, "n_particles": n, "steps": steps}
+    if args.only in (None, "pulses"):
+        best = pulse_rows(column, args.duration, args.repeat)
+        print("| code | contacts | setting | wall s | particle-steps/s | vs LAMMPS granular | vs legacy | "
+              "fitted speed m/s |")
+        print("|---|---|---|---|---|---|---|---|")
+        for (code, friction, style), (seconds, speed) in best.items():
             rate = n * steps / seconds
-            best_lammps[friction] = max(best_lammps.get(friction, (0, 0)), (rate, speed))
-            print(f"| LAMMPS | {contacts} | {threads} OpenMP thread{'s' if threads > 1 else ''} | {seconds:.2f} | "
-                  f"{rate:.3g} | {speed:.2f} |", flush=True)
-            report["cases"].append(dict(code="LAMMPS", friction=friction, setting=f"{threads} threads",
-                                        seconds=seconds, rate=rate, speed=speed))
-        material = (column.material if friction == 0 else
-                    jw.Material(column.material.youngs_modulus, column.material.poisson_ratio,
-                                column.material.density, friction=friction))
-        for precision in ("f64", "f32"):
-            speed, seconds = jaxwave_pulse(column, material, precision, args.duration)
-            rate = n * steps / seconds
-            ratio = rate / best_lammps[friction][0]
-            print(f"| jaxwave | {contacts} | {precision} | {seconds:.2f} | {rate:.3g} ({ratio:.2f}x LAMMPS best) | "
-                  f"{speed:.2f} (LAMMPS {best_lammps[friction][1]:.2f}) |", flush=True)
-            report["cases"].append(dict(code="jaxwave", friction=friction, setting=precision, seconds=seconds,
-                                        rate=rate, ratio=ratio, speed=speed))
-
-    k = args.sweep_pulses
-    if args.only not in (None, "sweep"):
-        k = 0
-    amplitudes = list(np.geomspace(1e-4, 2e-3, k))
-    lammps_seconds = k and sum(lammps_pulse(column, a, PERIOD, args.sweep_duration)[1] for a in amplitudes)
-    timings = {}
-    for batched in (True, False) if k else ():
-        pulses(column, "P", amplitudes if batched else amplitudes[:1], duration=16e-6, batched=batched)
-        results = pulses(column, "P", amplitudes, duration=args.sweep_duration, batched=batched)
-        timings[batched] = sum(r.wall_seconds for r in results)
-    if k:
-        print(f"\n{k}-pulse sweep of {args.sweep_duration * 1e3:g} ms pulses on {len(jax.local_devices())} "
-              "jax device(s):")
-        print(f"  LAMMPS one after another (1 thread): {lammps_seconds:.1f} s")
-        for batched, seconds in timings.items():
-            print(f"  jaxwave {'batched   ' if batched else 'one by one'}: {seconds:.1f} s "
-                  f"({lammps_seconds / seconds:.2f}x LAMMPS)")
-        report["sweep"] = {"pulses": k, "lammps_seconds": lammps_seconds, "batched_seconds": timings[True],
-                           "sequential_seconds": timings[False], "devices": len(jax.local_devices())}
-    if args.only not in (None, "terms"):
-        return
-
-    print("\nStep cost per model term (jaxwave f64, 1000 steps of the P-pulse scene):")
-    print("| terms | particle-steps/s | cost per step vs Hertz only |")
-    print("|---|---|---|")
-    costs = term_costs(column)
-    for label, rate in costs:
-        print(f"| {label} | {rate:.3g} | {costs[0][1] / rate:.2f}x |")
-    report["terms"] = costs
+            granular = best[("LAMMPS", friction, "granular")][0] / seconds
+            legacy = (f"{best[('LAMMPS', 0.0, 'legacy')][0] / seconds:.2f}x" if friction == 0 else "")
+            contacts = "frictionless" if friction == 0 else f"Mindlin mu = {friction:g}"
+            print(f"| {code} | {contacts} | {style} | {seconds:.2f} | {rate:.3g} | {granular:.2f}x | {legacy} | "
+                  f"{speed:.2f} |", flush=True)
+        report["pulses"] = [dict(code=c, friction=f, style=s, seconds=v[0], speed=v[1])
+                            for (c, f, s), v in best.items()]
+    if args.only in (None, "batch"):
+        batched, sequential = batch_row(column, args.batch_duration, args.repeat)
+        print(f"\n8 damped frictionless P pulses of {args.batch_duration * 1e3:g} ms on "
+              f"{len(jax.local_devices())} jax device(s): batched {batched:.2f} s, one by one {sequential:.2f} s: "
+              f"batched throughput {sequential / batched:.2f}x one by one", flush=True)
+        report["batch"] = dict(batched=batched, sequential=sequential)
+    if args.only in (None, "gradient"):
+        print(f"\nGradient of the fitted wave speed w.r.t. the material, {args.gradient_duration * 1e3:g} ms "
+              "damped pulse:")
+        print("| contacts | forward s | gradient s | gradient / forward |")
+        print("|---|---|---|---|")
+        report["gradient"] = []
+        for friction in (0.0, FRICTION):
+            forward, gradient = gradient_row(column, friction, args.gradient_duration, args.repeat)
+            contacts = "frictionless" if friction == 0 else f"Mindlin mu = {friction:g}"
+            print(f"| {contacts} | {forward:.2f} | {gradient:.2f} | {gradient / forward:.2f}x |", flush=True)
+            report["gradient"].append(dict(friction=friction, forward=forward, gradient=gradient))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
 
