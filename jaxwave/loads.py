@@ -22,7 +22,8 @@ class ContactInputs(NamedTuple):
 
     position, velocity: (N, 3) m, m/s (the half-step velocity in a step);
     angular_velocity (N, 3) rad/s and the Mindlin histories (m): None without
-    friction. neighbor_idx: (n_grains, K) grain rows; body_idx: (M, K_b)
+    friction. grain_rows: the grains' :class:`~jaxwave.neighbors.GrainRows`
+    (idx (n_grains, K)); body_idx: (M, K_b)
     member rows (None without bodies).
     """
 
@@ -32,7 +33,7 @@ class ContactInputs(NamedTuple):
     history: jax.Array | None
     wall_history: jax.Array | None
     body_history: jax.Array | None
-    neighbor_idx: jax.Array
+    grain_rows: object
     body_idx: jax.Array | None
 
 
@@ -42,7 +43,7 @@ def contact_forces_fn(terms: Terms, dt: float, lateral_width: float | None) -> C
     def contacts(material, inputs: ContactInputs, radius, mass, member_inverse_mass, with_energy: bool):
         x = ContactInputs(*inputs)
         return contact_forces(material, dt, terms, x.position, x.velocity, x.angular_velocity, radius, mass,
-                              x.neighbor_idx, x.history, x.wall_history, x.body_idx, x.body_history,
+                              x.grain_rows, x.history, x.wall_history, x.body_idx, x.body_history,
                               member_inverse_mass, lateral_width, with_energy)
 
     return contacts

@@ -109,7 +109,7 @@ def verlet(layout: Layout, forces, drives: Drives, rows: RowSpec, dt: float, ste
             if terms.n_bodies:
                 body_history = jnp.zeros(body_rows.idx.shape + (3,), dtype)
         c, f, body_f = forces(material, p, m, ContactInputs(
-            position, velocity, omega, history, wall_history, body_history, grain_rows.idx,
+            position, velocity, omega, history, wall_history, body_history, grain_rows,
             body_rows.idx if terms.n_bodies else None), True)
         # Contacts start with no tangential history: do not keep the increment.
         c = c._replace(history=history, wall_history=wall_history, body_history=body_history)
@@ -136,7 +136,7 @@ def verlet(layout: Layout, forces, drives: Drives, rows: RowSpec, dt: float, ste
             rows, state.neighbors, state.body_pairs, state.history, state.body_history, position, p.radius,
             axis_name)
         c, f, body_f = forces(material, p, m, ContactInputs(
-            position, v_half, omega, history, state.wall_history, body_history, grain_rows.idx,
+            position, v_half, omega, history, state.wall_history, body_history, grain_rows,
             body_rows.idx if terms.n_bodies else None), with_energy)
         body_f = body_f + drives.body_load(t)
         velocity = v_half + (0.5 * dt) * f / m[:, None]
