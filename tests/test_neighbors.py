@@ -11,12 +11,17 @@ from jaxwave.space import column_space
 WIDTH = 0.15
 
 
-def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
-    # 300 grains dropped at random (overlaps allowed: rows are about reach, not contact)
-    rng = np.random.default_rng(3)
-    radius = rng.uniform(0.01, 0.015, 300)
+def dropped_grains(n, seed):
+    """``n`` grains dropped at random into the column at packing 0.58
+    (overlaps allowed: rows are about reach, not contact)."""
+    rng = np.random.default_rng(seed)
+    radius = rng.uniform(0.01, 0.015, n)
     height = 4 / 3 * np.pi * np.sum(radius**3) / (0.58 * WIDTH**2)
-    position = rng.uniform(0.0, 1.0, (300, 3)) * np.array([WIDTH, height, WIDTH])
+    return rng.uniform(0.0, 1.0, (n, 3)) * np.array([WIDTH, height, WIDTH]), radius
+
+
+def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
+    position, radius = dropped_grains(300, seed=3)
     skin = 0.003
     displacement, _ = column_space(WIDTH)
     box = np.array([WIDTH, position[:, 1].max() + 0.05, WIDTH])
@@ -66,7 +71,7 @@ def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
 
 
 def test_pair_layout_lists_each_pair_once_and_maps_both_slots_to_it():
-    position, radius = random_packing(200, lateral_width=WIDTH, seed=5)
+    position, radius = dropped_grains(200, seed=5)
     skin = 0.003
     displacement, _ = column_space(WIDTH)
     box = np.array([WIDTH, position[:, 1].max() + 0.05, WIDTH])
