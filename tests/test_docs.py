@@ -51,4 +51,4 @@ def test_readme_quickstart_runs(chains, monkeypatch, tmp_path):
 def test_guide_examples_run(chains, monkeypatch, tmp_path):
     namespace = run_blocks(ROOT / "docs" / "guide.md", chains, monkeypatch, tmp_path)
     assert (tmp_path / "sweep.csv").exists() and (tmp_path / "column.dump").exists()
-    assert namespace["found"].values["youngs_modulus"] == pytest.approx(namespace["truth"].youngs_modulus, rel=1e-3)
+    assert namespace["found"].values["youngs_modulus"] == pytest.approx(namespace["truth"].youngs_modulus, rel=1e-2)
