@@ -20,13 +20,19 @@ def dropped_grains(n, seed):
     return rng.uniform(0.0, 1.0, (n, 3)) * np.array([WIDTH, height, WIDTH]), radius
 
 
-def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
-    position, radius = dropped_grains(300, seed=3)
-    skin = 0.003
+def dropped_rows(n, seed, skin):
+    """:func:`dropped_grains` and their grain rows with ``skin`` (m)."""
+    position, radius = dropped_grains(n, seed)
     displacement, _ = column_space(WIDTH)
     box = np.array([WIDTH, position[:, 1].max() + 0.05, WIDTH])
     fns = grain_neighbor_fns(displacement, box, 2 * radius.max() + skin, skin, 1.25)
-    rows = allocate_grain_rows(fns, jnp.asarray(position), jnp.asarray(radius), skin, displacement)
+    return position, radius, allocate_grain_rows(fns, jnp.asarray(position), jnp.asarray(radius), skin,
+                                                 displacement)
+
+
+def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
+    position, radius, rows = dropped_rows(300, seed=3, skin=0.003)
+    skin = 0.003
     idx, candidates = np.asarray(rows.idx), np.asarray(rows.neighbors.idx)
     n = len(radius)
     # Brute force with the minimum image in numpy.
@@ -71,12 +77,7 @@ def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
 
 
 def test_pair_layout_lists_each_pair_once_and_maps_both_slots_to_it():
-    position, radius = dropped_grains(200, seed=5)
-    skin = 0.003
-    displacement, _ = column_space(WIDTH)
-    box = np.array([WIDTH, position[:, 1].max() + 0.05, WIDTH])
-    fns = grain_neighbor_fns(displacement, box, 2 * radius.max() + skin, skin, 1.25)
-    rows = allocate_grain_rows(fns, jnp.asarray(position), jnp.asarray(radius), skin, displacement)
+    position, radius, rows = dropped_rows(200, seed=5, skin=0.003)
     idx, pair_slot, slot_pair = (np.asarray(a) for a in (rows.idx, rows.pair_slot, rows.slot_pair))
     n, k = idx.shape
     p = n * k // 2
