@@ -114,8 +114,9 @@ def build_engine(scene: Scene, material: Material, dt: float, record_every: int,
     layout = layout_of(scene, material, DTYPES[precision])
     rows = row_spec(layout, scene, skin, capacity_multiplier)
     drives = drives_fn(layout)
-    steer = fire_fn(jnp.asarray((layout.group == 0)[:, None]), drives.slab_mask, layout.dtype) \
-        if layout.minimize else None
+    steer = None
+    if layout.minimize:
+        steer = fire_fn(jnp.asarray((layout.group == 0)[:, None]), drives.slab_mask, layout.dtype)
     init_fn, step_fn = verlet(layout, force_fn(layout, dt), drives, rows, dt, steer)
     init, chunk = recorded(layout, init_fn, step_fn, observer_of(layout, dt, trajectory, n_bins), record_every)
     contacts = contact_forces_fn(layout.terms, dt, layout.lateral_width)
