@@ -199,7 +199,8 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
     settings = {name: pulse_settings(column, pulse_options) for name, column in named}
     defaults = {name: pulse_settings(column, {}) for name, column in named}
-    done = _resume(table, settings, defaults) if table is not None else {}
+    requested = {(kind, a) for kind in kinds for a in amplitudes}
+    done = _resume(table, settings, defaults, requested) if table is not None else {}
     todo = [(name, column, kind, [a for a in amplitudes if (name, kind, a) not in done])
             for name, column in named for kind in kinds]
     bar = tqdm(total=len(named) * len(kinds) * len(amplitudes), initial=len(done), unit="pulse",
@@ -221,11 +222,12 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
                                                                                          r["amplitude"])])
 
 
-def _resume(table, settings: dict, defaults: dict) -> dict:
+def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
     """The rows of ``table`` made with ``settings`` (per column name; a
     setting the table lacks reads as in ``defaults``), by (column, kind,
-    amplitude); the table is made ready to append to (torn last line cut
-    off, header brought up to ``COLUMNS``)."""
+    amplitude), among the ``requested`` (kind, amplitude) pulses (other rows
+    stay in the table, unchecked); the table is made ready to append to
+    (torn last line cut off, header brought up to ``COLUMNS``)."""
     table = checks.writable_file(table)
     if not table.exists():
         return {}
@@ -234,7 +236,7 @@ def _resume(table, settings: dict, defaults: dict) -> dict:
         write_table(table, rows)
     done = {}
     for number, row in enumerate(rows, start=1):
-        if row["column"] not in settings:
+        if row["column"] not in settings or (row["kind"], row["amplitude"]) not in requested:
             continue
         wanted, default = settings[row["column"]], defaults[row["column"]]
         got = {key: setting_text(key, row.get(key, "")) or setting_text(key, default[key]) for key in SETTINGS}

@@ -108,10 +108,20 @@ def test_resume_refuses_rows_made_with_other_settings(stub, tmp_path, fake_pulse
     for options, setting in [(dict(period=50e-6), "period"), (dict(record_every=2), "record_every"),
                              (dict(precision="f32"), "precision"), (dict(n_bins=30), "n_bins"),
                              (dict(shear_depth=0.05), "shear_depth"), (dict(n_periods=2), "n_periods"),
+                             (dict(binning="lagrangian"), "binning"), (dict(subtract_control=True), "subtract_control"),
                              (dict(material=jw.Material(2.1e10, 0.25, 3200.0, friction=0.5)), "material")]:
         with pytest.raises(ValueError, match=f"was made with {setting}="):
             jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3, **options)
     assert len(fake_pulses) == 2 and len(read_table(table)) == 2
+
+
+def test_other_pulses_of_a_table_with_other_settings_are_left_alone(stub, tmp_path, fake_pulses):
+    # compression_study writes one table with a duration per piston speed
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3)
+    jw.sweep([stub], [3e-5], ["P"], table=table, progress=False, duration=4e-3)
+    assert fake_pulses == [("P", [1e-5]), ("P", [3e-5])]
+    assert [(r["amplitude"], r["duration"]) for r in read_table(table)] == [(1e-5, 8e-3), (3e-5, 4e-3)]
 
 
 def test_settings_missing_from_an_older_table_read_as_the_defaults(stub, tmp_path, fake_pulses):
