@@ -36,6 +36,7 @@ def restless():
     return dataclasses.replace(chains, position=chains.position + np.outer(shift, [0.0, 1.0, 0.0]))
 
 
+@pytest.mark.slow
 def test_subtract_control_measures_the_pulse_minus_the_undriven_column(restless):
     """The bins of ``subtract_control`` equal those of v - v_control per grain
     from two separate runs' trajectories (binned here, in numpy)."""

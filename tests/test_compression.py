@@ -26,6 +26,7 @@ def test_front_crossing_interpolates_between_records():
 
 
 
+@pytest.mark.slow
 def test_slow_piston_front_travels_at_the_chain_sound_speed_and_conserves_momentum(chains):
     # u = 1e-4 m/s strains the chain by u / c = 5e-7, far below the static
     # 3e-5: the linear regime. The half-plateau crossing of a discrete chain's

@@ -34,6 +34,7 @@ def frictionless(column):
     return f, jax.jit(f), jax.jit(jax.grad(f))(column.material)
 
 
+@pytest.mark.slow
 def test_gradient_matches_finite_differences_frictionless(column, frictionless):
     f, forward, grad = frictionless
     material = column.material
@@ -92,6 +93,7 @@ def test_gradient_matches_finite_differences_with_friction_and_damping(column):
         assert central_difference(f, material, name, 1e-6) == pytest.approx(exact, rel=1e-4), name
 
 
+@pytest.mark.slow
 def test_arrival_times_are_differentiable_and_failed_runs_are_nan(column):
     f = arrival_times_fn(column, "P", 1e-4, duration=6e-4, n_bins=10)
     m = column.material

@@ -54,6 +54,7 @@ def test_frictionless_scene_compiles_no_rotation_or_history(material):
     assert np.all(res.rotational_energy == 0)
 
 
+@pytest.mark.slow
 def test_tiny_neighbour_capacity_is_recovered_to_the_same_final_state(material):
     pos, rad, vel = _gas(seed=4, speed=2.0)
     scene = jw.Scene(pos, rad, vel, lateral_width=0.12, wall=True)
@@ -74,6 +75,7 @@ def test_free_fall_is_exact_under_velocity_verlet(material):
     np.testing.assert_allclose(res.total_energy, res.total_energy[0], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_rigid_kinematic_piston_reflects_a_grain_at_twice_its_speed(material):
     """A rigid body moving at u hits a grain at rest: the grain leaves at 2u."""
     u = 0.5
@@ -112,6 +114,7 @@ def test_damped_contact_with_a_kinematic_body_uses_the_members_own_mass(dashpot_
     assert jw.run(scene, mat, 1e-7, 0).body_force[0, 0] == pytest.approx(expected, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_force_controlled_slab_settles_where_wall_and_slab_forces_balance():
     """A slab pressed with F onto a grain on the wall: at rest both contacts carry F."""
     mat = jw.Material(2.1e10, 0.25, 3200.0, damping="coeff_restitution", damping_coefficient=0.3)
@@ -159,6 +162,7 @@ def test_nan_is_reported_with_its_step(material):
     assert err.value.step == 300
 
 
+@pytest.mark.slow
 def test_float32_is_selectable_per_run(material):
     pos, rad = jittered_lattice(radius_range=(0.0115, 0.01202), jitter=1e-6, seed=1)
     vel = np.random.default_rng(1).uniform(-0.01, 0.01, pos.shape)

@@ -123,6 +123,7 @@ def test_piston_is_one_dense_layer_of_quarter_radius_spheres():
     np.testing.assert_allclose(np.diff(xs), 0.005, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_a_lammps_written_data_file_is_measured_as_it_loads_and_pulses(lammps, tmp_path):
     """LAMMPS reads and rewrites (``write_data``) a column of Hertz chains that
     carry exactly P_c = 1 kPa (closed form); loading it measures that."""

@@ -234,6 +234,7 @@ def test_read_table_and_fit_table_round_trip(tmp_path):
         fit_table(path, speed_key="speed")
 
 
+@pytest.mark.slow
 def test_traced_fit_matches_and_differentiates_like_the_closed_form():
     import jax
     import jax.numpy as jnp

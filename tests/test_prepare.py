@@ -41,6 +41,7 @@ def _checkpoint_state(path):
         return {k: f[k] for k in ("stage", "segment", "position", "velocity", "radius", "group")}
 
 
+@pytest.mark.slow
 def test_an_interrupted_recompression_resumes_to_the_same_column(chains, tmp_path):
     """The Hertz chains re-compressed from 1 kPa to 300 Pa (two FIRE
     segments): interrupted after the first segment and resumed, or run

@@ -18,6 +18,7 @@ from jaxwave.sweep import TornRowWarning, as_structured, read_table
 OPTIONS = dict(duration=1.5e-3)
 
 
+@pytest.mark.slow
 def test_batched_pulses_equal_one_at_a_time(chains):
     amplitudes = [3e-6, 1e-5, 3e-5]
     batched = pulses(chains, "P", amplitudes, **OPTIONS)
