@@ -25,6 +25,7 @@ def _fields(res):
     return [res.total_energy, res.pair_energy, res.wall_force, res.scene.position, res.scene.velocity]
 
 
+@pytest.mark.slow
 def test_a_run_is_bit_identical_after_a_run_that_grew_the_rows(material):
     quiet, violent = _gas(0.05), _gas(2.0)
     first = jw.run(quiet, material, 1e-6, 400, record_every=20)

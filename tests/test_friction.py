@@ -28,6 +28,7 @@ def launched():
     return jw.run(scene, mat, dt, n, record_every=100, trajectory=True), t_star, m
 
 
+@pytest.mark.slow
 def test_sliding_decelerates_at_mu_g_and_spins_up(launched):
     res, t_star, m = launched
     t, v, w = res.time, res.velocity[:, 0, 0], res.angular_velocity[:, 0, 2]

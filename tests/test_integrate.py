@@ -35,6 +35,7 @@ def test_nve_energy_is_conserved(material):
     assert np.ptp(res.pair_energy) > 1e-2 * te[0]
 
 
+@pytest.mark.slow
 def test_momentum_is_conserved_in_a_periodic_frictionless_scene(material):
     pos, rad, vel = _gas(seed=2, speed=0.5)
     scene = jw.Scene(pos, rad, vel, lateral_width=0.12)

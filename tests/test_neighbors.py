@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxwave.forces import row_sums
 from jaxwave.neighbors import allocate_grain_rows, grain_neighbor_fns
@@ -76,6 +77,7 @@ def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
     np.testing.assert_allclose(grad_got, grad_want, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_pair_layout_lists_each_pair_once_and_maps_both_slots_to_it():
     position, radius, rows = dropped_rows(200, seed=5, skin=0.003)
     idx, pair_slot, slot_pair = (np.asarray(a) for a in (rows.idx, rows.pair_slot, rows.slot_pair))
