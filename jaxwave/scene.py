@@ -172,8 +172,9 @@ class Scene:
             if not np.any(group == g):
                 raise ValueError(f"group {g} ({type(groups[g - 1]).__name__}) has no members")
         if self.lateral_width is not None:
-            if not isinstance(self.lateral_width, numbers.Real) or not self.lateral_width > 0:
-                raise ValueError(f"lateral_width must be > 0 m or None, got {self.lateral_width}")
+            if (not isinstance(self.lateral_width, numbers.Real) or isinstance(self.lateral_width, bool)
+                    or not 0 < self.lateral_width < np.inf):
+                raise ValueError(f"lateral_width must be a finite number > 0 m, or None, got {self.lateral_width!r}")
             if self.lateral_width < 3 * 2 * radius.max():
                 raise ValueError(f"lateral_width must be at least 3 max diameters "
                                  f"({6 * radius.max():.4g} m), got {self.lateral_width}")
