@@ -216,12 +216,15 @@ def check_precision(column: Column, precision: str, material: Material | None = 
 def largest_timestep(column: Column, kind: str, amplitude: float, period: float = PERIOD,
                      material: Material | None = None) -> float:
     """The largest dt (s) a pulse accepts: t_c / STEPS_PER_COLLISION at twice
-    the drive's top speed (eq. 1, smallest grain), and period / 10."""
+    the drive's top speed (eq. 1, smallest grain), a travel per step of at
+    most ``checks.MAX_STEP_TRAVEL`` smallest radii at that speed, and
+    period / 10."""
     material = column.material if material is None else material
     grains = column.group == 0
-    t_c = float(hertz_collision_time(material, 2 * column.radius[grains].min(),
-                                     max(1.0, 2 * drive_speed(kind, amplitude, period))))
-    dt = t_c / STEPS_PER_COLLISION
+    r_min = float(column.radius[grains].min())
+    speed = max(1.0, 2 * drive_speed(kind, amplitude, period))
+    t_c = float(hertz_collision_time(material, 2 * r_min, speed))
+    dt = min(t_c / STEPS_PER_COLLISION, checks.MAX_STEP_TRAVEL * r_min / speed)
     return dt if kind == "compression" else min(dt, period / 10)
 
 
