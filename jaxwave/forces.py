@@ -176,6 +176,53 @@ def _max_strain(overlap, r_eff):
     return jnp.max(jnp.where(touching, overlap, 0.0) / jnp.where(touching, r_eff, 1.0), initial=0.0)
 
 
+def _wall_contacts(material, dt, terms: Terms, position, velocity, angular_velocity, radius, mass, wall_history,
+                   with_energy: bool):
+    """The floor y = 0 on the grains (all (n, ...)): the limit R_j, m_j -> inf,
+    so R_eff = R_i and m_eff = m_i. Returns (force (n, 3), torque (n, 3) or
+    None, wall history, total normal force N, energy (n,) or None, max strain)."""
+    y = position[:, 1]
+    overlap = radius - y
+    f_n = normal_force(material, overlap, radius, mass, velocity[:, 1])
+    force = vec.stacked((jnp.zeros_like(f_n), f_n, jnp.zeros_like(f_n)))
+    torque = None
+    if terms.frictional:
+        normal = (jnp.zeros_like(y), jnp.ones_like(y), jnp.zeros_like(y))
+        spin = vec.scale(radius, vec.of(angular_velocity))
+        contact_velocity = vec.sub(vec.of(velocity), vec.cross(spin, normal))
+        f_t, wall_history = mindlin_force(material, overlap, radius, mass, normal, contact_velocity,
+                                          f_n, vec.of(wall_history), dt)
+        force = force + vec.stacked(f_t)
+        torque = -jnp.where(overlap > 0, radius, 0.0)[:, None] * vec.stacked(vec.cross(normal, f_t))
+        wall_history = vec.stacked(wall_history)
+    energy = hertz_energy(overlap, radius, effective_modulus(material)) if with_energy else None
+    strain = _max_strain(overlap, radius) if with_energy else None
+    return force, torque, wall_history, jnp.sum(f_n), energy, strain
+
+
+def _member_contacts(material, dt, terms: Terms, members, member_velocity, member_radius, gpos, gvel, gw, grad,
+                     gmass, body_idx, body_history, member_inverse_mass, displacement, with_energy: bool):
+    """Member rows (M, K_b): grain ``body_idx`` against each body member (members
+    do not spin). Returns per pair (M, K_b, ...): force on the grain, torque on
+    the grain (or None), the new history, energy, half the y virial; and the
+    largest strain."""
+    k = body_idx
+    dr_b = displacement(gpos[k], members[:, None, :])
+    fb, moment_b, body_history, ub, strain, overlap_b = _pair_terms(
+        material, dt, terms, vec.of(dr_b), grad[k], member_radius[:, None],
+        1.0 / (1.0 / gmass[k] + member_inverse_mass[:, None]), vec.of(gvel[k] - member_velocity[:, None, :]),
+        vec.of(gw[k]) if terms.frictional else None,
+        (0.0, 0.0, 0.0) if terms.frictional else None,
+        vec.of(body_history) if terms.frictional else None, with_energy)
+    fb = vec.stacked(fb)
+    torque = None
+    if terms.frictional:
+        body_history = vec.stacked(body_history)
+        torque = _lever(grad[k], overlap_b)[..., None] * vec.stacked(moment_b)
+    half_virial = 0.5 * fb[..., 1] * dr_b[..., 1] if with_energy else None
+    return fb, torque, body_history, ub, half_virial, strain
+
+
 def contact_forces(material: Material, dt, terms: Terms, position, velocity, angular_velocity,
                    radius, mass, rows, history, wall_history, body_idx, body_history,
                    member_inverse_mass, lateral_width, with_energy: bool) -> Contacts:
@@ -213,57 +260,28 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
     wall_energy = None
     wall_force = jnp.zeros((), dtype)
     if terms.wall:
-        y = position[:n, 1]
-        # The wall is the limit R_j, m_j -> inf: R_eff = R_i, m_eff = m_i.
-        overlap = radius[:n] - y
-        r_i = radius[:n]
-        v_n = velocity[:n, 1]
-        f_n = normal_force(material, overlap, r_i, mass[:n], v_n)
-        fw = vec.stacked((jnp.zeros_like(f_n), f_n, jnp.zeros_like(f_n)))
-        if terms.frictional:
-            normal = (jnp.zeros_like(y), jnp.ones_like(y), jnp.zeros_like(y))
-            spin = vec.scale(r_i, vec.of(angular_velocity[:n]))
-            contact_velocity = vec.sub(vec.of(velocity[:n]), vec.cross(spin, normal))
-            f_t, wall_history = mindlin_force(material, overlap, r_i, mass[:n], normal, contact_velocity,
-                                              f_n, vec.of(wall_history), dt)
-            fw = fw + vec.stacked(f_t)
-            torque = torque - jnp.where(overlap > 0, r_i, 0.0)[:, None] * vec.stacked(vec.cross(normal, f_t))
-            wall_history = vec.stacked(wall_history)
+        fw, tw, wall_history, wall_force, wall_energy, wall_strain = _wall_contacts(
+            material, dt, terms, position[:n], velocity[:n], angular_velocity[:n] if terms.frictional else None,
+            radius[:n], mass[:n], wall_history, with_energy)
         force = force + fw
-        wall_force = jnp.sum(f_n)
-        if with_energy:
-            wall_energy = hertz_energy(overlap, r_i, effective_modulus(material))
-            strain = jnp.maximum(strain, _max_strain(overlap, r_i))
+        torque = torque + tw if terms.frictional else torque
+        strain = jnp.maximum(strain, wall_strain) if with_energy else strain
 
     if terms.n_bodies:
-        # Member rows: i is the grain, j the member; members do not spin.
-        k = body_idx
-        members = position[n:]
-        dr_b = displacement(gpos[k], members[:, None, :])
-        fb, moment_b, body_history, ub, body_strain, overlap_b = _pair_terms(
-            material, dt, terms, vec.of(dr_b), grad[k], radius[n:, None],
-            1.0 / (1.0 / gmass[k] + member_inverse_mass[:, None]), vec.of(gvel[k] - velocity[n:, None, :]),
-            vec.of(gw[k]) if terms.frictional else None,
-            (0.0, 0.0, 0.0) if terms.frictional else None,
-            vec.of(body_history) if terms.frictional else None, with_energy)
-        fb = vec.stacked(fb)
+        fb, tqb, body_history, ub, virial_b, body_strain = _member_contacts(
+            material, dt, terms, position[n:], velocity[n:], radius[n:], gpos, gvel, gw, grad, gmass, body_idx,
+            body_history, member_inverse_mass, displacement, with_energy)
+        flat = body_idx.reshape(-1)
+
+        def onto_grains(per_pair):   # (M, K_b, ...) summed onto each row's grain
+            return jax.ops.segment_sum(per_pair.reshape((-1,) + per_pair.shape[2:]), flat, num_segments=n + 1)[:n]
+
+        force = jnp.concatenate([force + onto_grains(fb), -jnp.sum(fb, 1)])
         if terms.frictional:
-            body_history = vec.stacked(body_history)
-        flat = k.reshape(-1)
-        on_grains = jax.ops.segment_sum(fb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
-        force = force + on_grains
-        force = jnp.concatenate([force, -jnp.sum(fb, 1)])
-        if terms.frictional:
-            tqb = _lever(grad[k], overlap_b)[..., None] * vec.stacked(moment_b)
-            torque = torque + jax.ops.segment_sum(tqb.reshape(-1, 3), flat, num_segments=n + 1)[:n]
-            torque = jnp.concatenate([torque, jnp.zeros_like(members)])
+            torque = jnp.concatenate([torque + onto_grains(tqb), jnp.zeros_like(position[n:])])
         if with_energy:
             strain = jnp.maximum(strain, body_strain)
-            half = 0.5 * ub
-            pair_energy = pair_energy + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
-            pair_energy = jnp.concatenate([pair_energy, jnp.sum(half, 1)])
-            half = 0.5 * fb[..., 1] * dr_b[..., 1]
-            virial = virial + jax.ops.segment_sum(half.reshape(-1), flat, num_segments=n + 1)[:n]
-            virial = jnp.concatenate([virial, jnp.sum(half, 1)])
+            pair_energy = jnp.concatenate([pair_energy + onto_grains(0.5 * ub), jnp.sum(0.5 * ub, 1)])
+            virial = jnp.concatenate([virial + onto_grains(virial_b), jnp.sum(virial_b, 1)])
     return Contacts(force, torque, history, wall_history, body_history, pair_energy, wall_energy, virial,
                     wall_force, strain)
