@@ -1,4 +1,7 @@
-"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, compression, invert, fit."""
+"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, compression, fit,
+and the commands other packages register under the ``jaxwave.commands`` entry
+point group (``inverse`` adds ``invert``): each entry point is a function
+``add(subparsers)`` that adds its parser and sets ``handler=`` on it."""
 
 from __future__ import annotations
 
@@ -6,6 +9,7 @@ import argparse
 import json
 import re
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 # A value that starts like a number (-1e-3, -.5, -2): never an option name.
@@ -32,10 +36,10 @@ def _choices(*allowed):
 
 def _numbers(text):
     """An argparse type: a comma-separated list of finite numbers > 0."""
-    return [_positive(float)(item) for item in text.split(",")]
+    return [positive(float)(item) for item in text.split(",")]
 
 
-def _positive(kind):
+def positive(kind):
     """An argparse type: a number of ``kind`` (int or float) > 0."""
     def parse(text):
         try:
@@ -166,37 +170,6 @@ def _compression(args):
     print(f"wrote {args.out / 'compression.csv'}, compression.json and fig2-compression.png")
 
 
-def _invert(args):
-    import dataclasses
-    import math
-
-    from inverse.material import invert_material, parameter_name, read_targets
-    from .seeds import load_column
-    targets = read_targets(args.targets, args.column)
-    column = args.column or targets[0].column
-    initial = load_column(column).material
-    for item in args.initial.split(",") if args.initial else []:
-        name, _, value = item.partition("=")
-        initial = dataclasses.replace(initial, **{parameter_name(name.strip()): float(value)})
-    bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
-    if bins != "fit" and not all(1 <= b <= args.n_bins for b in bins):
-        raise ValueError(f"bins must be two bin numbers in 1..{args.n_bins} (--n-bins) or 'fit', got {args.bins}")
-    result = invert_material(column, targets, tuple(args.params.split(",")), initial, steps=args.steps,
-                             bins=bins, noise=args.noise, progress=args.json != "-", duration=args.duration,
-                             dt=args.dt, n_bins=args.n_bins)
-    text = json.dumps(result.to_dict(), indent=2)
-    if args.json == "-":
-        print(text)
-        return
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    for name, value in result.values.items():
-        print(f"{name} = {value:.6g} (+- {100 * result.std_per_percent[name]:.3g} % per 1 % target noise"
-              + (f"; +- {result.std[name]:.3g} at the given noise" if math.isfinite(result.std[name]) else "") + ")")
-    print(f"{'converged' if result.converged else 'not converged'} after {len(result.history)} steps, "
-          f"{result.evaluations} evaluations, {result.seconds:.0f} s")
-
-
 def _fit(args):
     from .powerlaw import fit_table
     result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
@@ -229,42 +202,57 @@ def _measurement_options(parser):
                              "(run in the same batched program)")
 
 
-def main(argv=None):
-    parser = _Parser(prog="jaxwave", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_demo(sub):
     demo = sub.add_parser("demo", help="the paper in miniature on the shipped columns (Figs. 2-7, table, fits)")
     demo.add_argument("--out", type=Path, default=Path("jaxwave-demo"), help="output folder")
+    demo.set_defaults(handler=_demo)
 
+
+def _demo(args):
+    from .demo import main as demo_main
+    demo_main(args.out)
+
+
+def _add_prepare(sub):
     prep = sub.add_parser("prepare", help="prepare a column at a confining pressure (paper §2.1)")
-    prep.add_argument("--pressure", type=_positive(float), required=True, help="confining pressure P_c, Pa (0.1-1e6)")
+    prep.add_argument("--pressure", type=positive(float), required=True, help="confining pressure P_c, Pa (0.1-1e6)")
     prep.add_argument("--seed", type=int, default=0)
-    prep.add_argument("--height", type=_positive(float), default=1.82, help="packed bed height, m (sets N)")
+    prep.add_argument("--height", type=positive(float), default=1.82, help="packed bed height, m (sets N)")
     prep.add_argument("--radii", choices=("uniform", "mono", "bi"), default="uniform")
-    prep.add_argument("--r-min", type=_positive(float), default=None, help="m (default 0.01)")
-    prep.add_argument("--r-max", type=_positive(float), default=None, help="m (default 0.015)")
+    prep.add_argument("--r-min", type=positive(float), default=None, help="m (default 0.01)")
+    prep.add_argument("--r-max", type=positive(float), default=None, help="m (default 0.015)")
     prep.add_argument("--fraction", type=float, default=0.5, help="bidisperse: number fraction of r_min")
     prep.add_argument("--checkpoint", type=Path, default=None, help="resume file (.npz)")
     prep.add_argument("--out", type=Path, required=True, help="column file (.npz)")
+    prep.set_defaults(handler=_prepare)
 
+
+def _add_info(sub):
     info = sub.add_parser("info", help="print a column's summary")
     info.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
     _column_file_options(info)
+    info.set_defaults(handler=_info)
 
+
+def _add_pulse(sub):
     pul = sub.add_parser("pulse", help="send a P or S pulse (or a constant-speed compression) into a column")
     pul.add_argument("column", help="shipped name (e.g. seed-1000Pa), .npz or LAMMPS data file")
     pul.add_argument("--kind", choices=("P", "S", "compression"), default="P")
-    pul.add_argument("--amplitude", type=_positive(float), default=1e-3, help="m (piston speed m/s for compression)")
-    pul.add_argument("--period", type=_positive(float), default=42e-6, help="s")
-    pul.add_argument("--n-periods", type=_positive(int), default=1, help="> 1: a continuous sine input")
-    pul.add_argument("--duration", type=_positive(float), default=4e-3, help="s")
-    pul.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
-    pul.add_argument("--record-every", type=_positive(int), default=4)
+    pul.add_argument("--amplitude", type=positive(float), default=1e-3, help="m (piston speed m/s for compression)")
+    pul.add_argument("--period", type=positive(float), default=42e-6, help="s")
+    pul.add_argument("--n-periods", type=positive(int), default=1, help="> 1: a continuous sine input")
+    pul.add_argument("--duration", type=positive(float), default=4e-3, help="s")
+    pul.add_argument("--dt", type=positive(float), default=1e-6, help="s")
+    pul.add_argument("--record-every", type=positive(int), default=4)
     pul.add_argument("--precision", choices=("f64", "f32"), default="f64")
     pul.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
     pul.add_argument("--plots", default=None, help="folder for the energy and envelope figures")
     _column_file_options(pul)
     _measurement_options(pul)
+    pul.set_defaults(handler=_pulse)
 
+
+def _add_sweep(sub):
     swp = sub.add_parser("sweep", help="every (column, amplitude, kind) pulse, batched, into OUT/sweep.csv")
     swp.add_argument("--pressures", type=_numbers, default=None,
                      help="P_c values, Pa, comma-separated (shipped seeds, or prepared from the next higher one)")
@@ -274,35 +262,28 @@ def main(argv=None):
                      help="m, comma-separated")
     swp.add_argument("--kinds", type=_choices("P", "S", "compression"), default="P,S",
                      help="comma-separated: P, S, compression")
-    swp.add_argument("--duration", type=_positive(float), default=8e-3, help="s")
-    swp.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
+    swp.add_argument("--duration", type=positive(float), default=8e-3, help="s")
+    swp.add_argument("--dt", type=positive(float), default=1e-6, help="s")
     swp.add_argument("--precision", choices=("f64", "f32"), default="f64")
-    swp.add_argument("--batch-size", type=_positive(int), default=None,
+    swp.add_argument("--batch-size", type=positive(int), default=None,
                      help="pulses per batched program (default 1 on CPU, where it is faster; 16 on accelerators)")
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
     _measurement_options(swp)
+    swp.set_defaults(handler=_sweep)
 
+
+def _add_compression(sub):
     com = sub.add_parser("compression", help="constant-velocity compression fronts vs P_c (paper Fig. 2)")
     com.add_argument("--columns", default="seed-0.1Pa,seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
                      help="comma-separated shipped names or files")
     com.add_argument("--speeds", type=_numbers, default="0.1,1,10", help="piston speeds u, m/s, comma-separated")
-    com.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
+    com.add_argument("--dt", type=positive(float), default=1e-6, help="s")
     com.add_argument("--precision", choices=("f64", "f32"), default="f64")
     com.add_argument("--out", type=Path, default=Path("jaxwave-compression"))
+    com.set_defaults(handler=_compression)
 
-    inv = sub.add_parser("invert", help="recover material parameters from measured wave speeds")
-    inv.add_argument("targets", help="CSV: column, kind, amplitude, wave_speed and/or arrival_times (a sweep table)")
-    inv.add_argument("--params", default="E", help="comma-separated: E, nu, rho, mu, e (or Material field names)")
-    inv.add_argument("--column", default=None, help="column of targets without one (shipped name or file)")
-    inv.add_argument("--initial", default=None, help="start values, e.g. E=5e9,mu=0.3 (default: the column's)")
-    inv.add_argument("--bins", default="16,7", help="the speed's two bins, or 'fit'")
-    inv.add_argument("--steps", type=_positive(int), default=30)
-    inv.add_argument("--noise", type=_positive(float), default=None, help="relative 1-sigma of the targets")
-    inv.add_argument("--duration", type=_positive(float), default=4e-3, help="s")
-    inv.add_argument("--dt", type=_positive(float), default=1e-6, help="s")
-    inv.add_argument("--n-bins", type=_positive(int), default=25)
-    inv.add_argument("--json", default=None, help="write the result as JSON to FILE, or '-' for stdout")
 
+def _add_fit(sub):
     fit = sub.add_parser("fit", help="fit v = a P^b to a sweep table")
     fit.add_argument("table", help="CSV with kind, stable_pressure, wave_speed columns")
     fit.add_argument("--by", default=None, help="fit each value of this column separately (e.g. kind)")
@@ -310,16 +291,29 @@ def main(argv=None):
     fit.add_argument("--speed", default="wave_speed_fit", help="speed column")
     fit.add_argument("--shared", action="store_true", help="with --by: also one exponent shared by all")
     fit.add_argument("--json", default=None, help="write the fit as JSON to FILE, or '-' for stdout")
+    fit.set_defaults(handler=_fit)
 
+
+COMMANDS = (_add_demo, _add_prepare, _add_info, _add_pulse, _add_sweep, _add_compression, _add_fit)
+
+
+def build_parser():
+    """The ``jaxwave`` parser and its subparsers: the commands above, then the registered ones."""
+    parser = _Parser(prog="jaxwave", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in COMMANDS:
+        add(sub)
+    for entry in sorted(entry_points(group="jaxwave.commands"), key=lambda e: e.name):
+        entry.load()(sub)
+    return parser, sub
+
+
+def main(argv=None):
+    parser, sub = build_parser()
     args = parser.parse_args(_joined_negatives(sys.argv[1:] if argv is None else list(argv)))
     command = sub.choices[args.command]
     try:
-        if args.command == "demo":
-            from .demo import main as demo_main
-            demo_main(args.out)
-        else:
-            {"prepare": _prepare, "info": _info, "pulse": _pulse, "sweep": _sweep, "compression": _compression,
-             "invert": _invert, "fit": _fit}[args.command](args)
+        args.handler(args)
     except (ValueError, OSError) as error:      # input errors: one line, exit 2
         command.exit(2, f"{command.prog}: error: {_one_line(error, command)}\n")
     except RuntimeError as error:               # SimulationError, PreparationInterrupted: one line, exit 1
