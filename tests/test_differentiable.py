@@ -81,8 +81,10 @@ def test_drive_derivatives_and_jvp(column, frictionless):
 def test_gradient_matches_finite_differences_with_friction_and_damping(column):
     # Mindlin's stick-slip switch and the dashpot (eta ~ delta^(1/4) as a
     # contact opens) make the speed only piecewise smooth in the parameters:
-    # central differences converge to the derivative as h -> 0 (2e-3 off at
-    # h = 1e-4, 1e-5 at h = 1e-6, measured), so the step here is 1e-6.
+    # central differences converge to the derivative as h -> 0 (measured
+    # relative errors 0.1-3 % at h = 1e-4, 0.06-1 % at 1e-5, at most 2.5e-4 at
+    # 1e-6 and 1e-4 at 1e-7; round-off takes over at 1e-8). Both of the two
+    # smallest steps must agree, each to 5e-4.
     material = jw.Material(2.1e10, 0.25, 3200.0, friction=0.5, damping="coeff_restitution",
                            damping_coefficient=0.9)
     f = jax.jit(wave_speed_fn(column, "P", 1e-4, material=material, **OPTIONS))
@@ -90,7 +92,8 @@ def test_gradient_matches_finite_differences_with_friction_and_damping(column):
     for name in FIELDS:
         exact = float(getattr(grad, name))
         assert np.isfinite(exact) and exact != 0.0, name
-        assert central_difference(f, material, name, 1e-6) == pytest.approx(exact, rel=1e-4), name
+        for h in (1e-6, 1e-7):
+            assert central_difference(f, material, name, h) == pytest.approx(exact, rel=5e-4), (name, h)
 
 
 @pytest.mark.slow
