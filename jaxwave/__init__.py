@@ -21,7 +21,7 @@ from .prepare import PreparationInterrupted, prepare_column  # noqa: E402
 from .pulse import PulseResult, pulse  # noqa: E402
 from .pulse_spec import PulseSpec  # noqa: E402
 from .scene import Kinematic, Scene, Slab  # noqa: E402
-from .seeds import load_column, shipped_columns  # noqa: E402
+from .seeds import load_column, load_ensemble, shipped_columns  # noqa: E402
 from .sweep import TornRowWarning, sweep  # noqa: E402
 from .simulate import RunResult, SimulationError, check_timestep, run  # noqa: E402
 
@@ -29,7 +29,7 @@ __all__ = [
     "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",
     "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run",
     "RunResult", "SimulationError", "check_timestep", "Column", "prepare_column", "PreparationInterrupted",
-    "load_column", "shipped_columns", "pulse", "PulseResult", "PulseSpec", "sweep", "ResolutionWarning",
+    "load_column", "load_ensemble", "shipped_columns", "pulse", "PulseResult", "PulseSpec", "sweep", "ResolutionWarning",
     "TornRowWarning",
 ]
 __version__ = "0.1.0"

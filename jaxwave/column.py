@@ -118,8 +118,9 @@ def draw_radii(n: int, rng, radii="uniform", r_min=RADII[0], r_max=RADII[1], fra
 
 
 def lattice_bed(height=HEIGHT, width=WIDTH, radii="uniform", r_min=RADII[0], r_max=RADII[1],
-                fraction=0.5, seed=0, packing_fraction=0.64):
-    """Stage 1: positions, velocities (N, 3) and radii (N,) on the lattice."""
+                fraction=0.5, seed=0, packing_fraction=0.64, n_grains=None):
+    """Stage 1: positions, velocities (N, 3) and radii (N,) on the lattice.
+    N is ``n_grains`` if given, else what fills ``height`` at ``packing_fraction``."""
     if not height > 0:
         raise ValueError(f"height must be > 0 m, got {height}")
     if width < 3 * 2.02 * r_max:
@@ -127,7 +128,7 @@ def lattice_bed(height=HEIGHT, width=WIDTH, radii="uniform", r_min=RADII[0], r_m
     rng = np.random.default_rng(seed)
     mean_volume = 4 / 3 * np.pi * np.mean(draw_radii(100_000, np.random.default_rng(seed + 1), radii,
                                                      r_min, r_max, fraction) ** 3)
-    n = int(round(packing_fraction * width**2 * height / mean_volume))
+    n = int(round(packing_fraction * width**2 * height / mean_volume)) if n_grains is None else int(n_grains)
     spacing = 1.01 * 2 * r_max
     per_side = int(width // spacing)
     layers = -(-n // per_side**2)

@@ -87,7 +87,7 @@ def compression_study(columns, speeds=SPEEDS, *, table=None, progress: bool = Tr
             raise ValueError(f"piston speeds must be > 0 m/s, got {u}")
     rows = []
     with tqdm(total=len(named) * len(speeds), unit="run", disable=not progress) as bar:
-        for original, (name, column) in zip(columns, named):
+        for original, (name, _, column) in zip(columns, named):
             for u in speeds:
                 duration = run_duration(column, u)
                 for row in sweep([original], [u], ("compression",), table=table,

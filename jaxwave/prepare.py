@@ -79,7 +79,7 @@ class _Checkpoint:
 def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WIDTH, radii: str = "uniform",
                    r_min: float = RADII[0], r_max: float = RADII[1], fraction: float = 0.5, seed: int = 0,
                    material: Material | None = None, start: Column | None = None, checkpoint=None,
-                   max_segments: int | None = None, progress: bool = True) -> Column:
+                   max_segments: int | None = None, progress: bool = True, n_grains: int | None = None) -> Column:
     """Prepare a column at confining pressure ``pressure`` (Pa, 0.1 to 1e6);
     see :mod:`jaxwave.column` for the protocol.
 
@@ -94,6 +94,8 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
       checkpoint: ``.npz`` path: state after every segment, resumed from.
       max_segments: stop with :class:`PreparationInterrupted` after this many
         segments in this call (the checkpoint holds the state).
+      n_grains: the number of grains (default: what fills ``height``); an
+        ensemble's members share member 0's, so that they batch together.
     """
     if not 0.1 <= pressure <= 1e6:
         raise ValueError(f"pressure must be in [0.1, 1e6] Pa, got {pressure}")
@@ -104,10 +106,13 @@ def prepare_column(pressure: float, *, height: float = HEIGHT, width: float = WI
                 fraction=fraction, seed=seed, material=[float(material.youngs_modulus),
                                                         float(material.poisson_ratio), float(material.density)],
                 start=None if start is None else hashlib.sha1(start.position.tobytes()).hexdigest())
+    if n_grains is not None:
+        args["n_grains"] = int(n_grains)
     ckpt = _Checkpoint(checkpoint, args)
     saved = ckpt.load()
     if start is None:
-        position, velocity, radius = lattice_bed(height, width, radii, r_min, r_max, fraction, seed)
+        position, velocity, radius = lattice_bed(height, width, radii, r_min, r_max, fraction, seed,
+                                                 n_grains=n_grains)
         state = dict(stage="settle", position=position, velocity=velocity, radius=radius,
                      group=np.zeros(len(radius), np.int64))
         schedule = compression_schedule(max(PRECOMPRESSION, pressure), pressure)

@@ -36,11 +36,13 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
+import jax
 import numpy as np
 
 from . import checks
 from .column import Column, _hertz_overlap
 from .drive import PERIOD, pulse_scene
+from .ensemble import EnsemblePulse
 from .material import Material, effective_modulus, hertz_collision_time
 from .observe import Bins, BinSpec, bin_index
 from .pulse_spec import PulseSpec, pulse_spec
@@ -229,9 +231,15 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
 
 
 def pulse(column, kind: str | None = None, amplitude: float | None = None, *, spec: PulseSpec | None = None,
-          material: Material | None = None, progress: bool | None = None, **settings) -> PulseResult:
+          material: Material | None = None, progress: bool | None = None, batched: bool | None = None,
+          **settings):
     """Send a pulse into ``column`` (a :class:`Column`, a shipped name such
-    as ``"seed-1000Pa"`` or a file path) and record it.
+    as ``"seed-1000Pa"`` or a file path) and record it: a :class:`PulseResult`.
+    For an ensemble (a list of those, e.g. :func:`jaxwave.load_ensemble`),
+    the same pulse on every member: an :class:`~jaxwave.ensemble.EnsemblePulse`
+    with means and standard errors; its members run as one batched program
+    when ``batched`` (default: on accelerators; on CPU one after another,
+    which is faster there: ``examples/bench_ensemble.py``).
 
     The pulse is ``spec`` (default :class:`~jaxwave.pulse_spec.PulseSpec`:
     a 1 mm P pulse) with ``kind``, ``amplitude`` and ``settings`` (any
@@ -241,8 +249,54 @@ def pulse(column, kind: str | None = None, amplitude: float | None = None, *, sp
     column's; ``progress``: a progress bar.
     """
     spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
+    if isinstance(column, (list, tuple)):
+        return ensemble_pulse(column, spec, material=material, progress=progress, batched=batched)
     return pulses(column, spec.kind, [spec.amplitude], spec=spec, material=material, progress=progress,
                   batched=False)[0]
+
+
+def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None, progress: bool | None = None,
+                   batched: bool | None = None) -> EnsemblePulse:
+    """The pulse ``spec`` on each column of ``columns`` (see :func:`pulse`)."""
+    from .seeds import load_ensemble
+    columns = load_ensemble(list(columns))
+    if not columns:
+        raise ValueError("an ensemble must hold at least one column")
+    for column in columns:
+        checks.pulse_on_column(column, spec, material)
+        check_precision(column, spec.precision, material)
+    if batched is None:
+        batched = jax.default_backend() != "cpu"
+    materials = {material_key(column.material if material is None else material) for column in columns}
+    if not batched or spec.subtract_control or len(materials) > 1 or len(columns) == 1:
+        return EnsemblePulse(tuple(pulses(column, spec=spec, amplitudes=[spec.amplitude], material=material,
+                                          progress=progress, batched=False)[0] for column in columns))
+    material = columns[0].material if material is None else material
+    bins = [_bin_spec(column, spec) for column in columns]
+    runs = run_batch([spec.scene(column) for column in columns], material, spec.dt, spec.n_steps,
+                     spec.record_every, **_run_options(spec, spec.amplitude, bins, progress))
+    return EnsemblePulse(tuple(_result(spec, column, material, res, (res.body_force[:, 0], res.wall_force))
+                               for column, res in zip(columns, runs)))
+
+
+def material_key(material: Material) -> tuple:
+    """A material's fields as a hashable tuple (equal materials, equal keys)."""
+    return tuple(str(getattr(material, f.name)) for f in dataclasses.fields(material))
+
+
+def _bin_spec(column: Column, spec: PulseSpec) -> BinSpec:
+    return BinSpec(spec.n_bins, column.bed_height, column.group == 0, spec.binning, spec.subtract_control)
+
+
+def _run_options(spec: PulseSpec, largest_amplitude: float, bins, progress) -> dict:
+    fastest = drive_speed(spec.kind, largest_amplitude, spec.period)
+    return dict(precision=spec.precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
+
+
+def _result(spec: PulseSpec, column: Column, material: Material, res: RunResult, forces) -> PulseResult:
+    piston, wall = forces
+    return PulseResult(spec.kind, spec.amplitude, float(spec.period), int(spec.n_periods), column, res.time,
+                       res.bins, piston, wall, column.bed_height, material, res, spec)
 
 
 def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSpec | None = None,
@@ -260,9 +314,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
     checks.pulse_on_column(column, spec, material)
     check_precision(column, spec.precision, material)
     material = column.material if material is None else material
-    fastest = drive_speed(spec.kind, max(s.amplitude for s in specs), spec.period)
-    bins = BinSpec(spec.n_bins, column.bed_height, column.group == 0, spec.binning, spec.subtract_control)
-    options = dict(precision=spec.precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
+    options = _run_options(spec, max(s.amplitude for s in specs), _bin_spec(column, spec), progress)
     scenes = [s.scene(column) for s in specs]
     if (batched or spec.subtract_control) and spec.skin is not None:
         raise ValueError("skin is not an option of batched pulses or of subtract_control (they use the default)")
@@ -280,9 +332,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
             runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, **options)
                     for scene in scenes]
         forces = [(res.body_force[:, 0], res.wall_force) for res in runs]
-    return [PulseResult(s.kind, s.amplitude, float(s.period), int(s.n_periods), column, res.time, res.bins,
-                        piston, wall, column.bed_height, material, res, s)
-            for s, res, (piston, wall) in zip(specs, runs, forces)]
+    return [_result(s, column, material, res, f) for s, res, f in zip(specs, runs, forces)]
 
 
 def _force_differences(res: RunResult, control: RunResult):

@@ -311,24 +311,29 @@ def _member(tree, k: int):
 
 
 def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every: int = 1, *,
-              precision: str = "f64", bins: BinSpec | None = None, impact_speed: float | None = None,
+              precision: str = "f64", bins=None, impact_speed: float | None = None,
               chunk_steps: int = 2000, progress: bool | None = None) -> list[RunResult]:
-    """Run scenes of one structure (same N, groups, boundaries: e.g. one column
-    under pulses of different amplitudes) as one ``vmap``-batched program,
-    sharded over all local devices along the batch. Each result is what
-    :func:`run` gives for that scene (to rounding); ``bins`` applies to all
-    (with ``bins.subtract_control``, scene 0 is the control the others are
-    measured against).
-    The members share neighbour-row shapes and rebuild together."""
+    """Run scenes of one structure (same N, groups, boundaries: one column
+    under pulses of different amplitudes, or the same pulse on packings of one
+    ensemble) as one ``vmap``-batched program, sharded over all local devices
+    along the batch. Each result is what :func:`run` gives for that scene (to
+    rounding). ``bins``: one :class:`BinSpec` for all, or one per scene (the
+    same n_bins, binning and subtract_control; heights and grains may differ);
+    with ``subtract_control``, scene 0 is the control the others are measured
+    against. The members share neighbour-row shapes and rebuild together."""
     scenes = list(scenes)
     if not scenes:
         raise ValueError("scenes must hold at least one scene")
     _check_run_arguments(precision, n_steps, record_every, None)
     for scene in scenes:
         check_timestep(scene, material, dt, impact_speed)
-    engine = _batch_engine(scenes, material, dt, record_every, bins, precision)
+    per_scene = list(bins) if isinstance(bins, (list, tuple)) else [bins] * len(scenes)
+    if len(per_scene) != len(scenes) or any(bin_options(b) != bin_options(per_scene[0]) for b in per_scene):
+        raise ValueError("bins must be one BinSpec, or one per scene with the same n_bins, binning and "
+                         "subtract_control")
+    engine = _batch_engine(scenes, material, dt, record_every, per_scene[0], precision)
     material = material.astype(engine.dtype)
-    members = [_particles(engine, s, bins) for s in scenes]
+    members = [_particles(engine, s, b) for s, b in zip(scenes, per_scene)]
     p = shard_batch(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members))
 
     def check(state):

@@ -6,7 +6,7 @@ program (:func:`jaxwave.pulse.pulses`), ``batch_size`` at a time. Each
 finished batch is appended to the CSV table (if ``table`` is given) before
 the next starts; rerunning the same call skips the rows already there.
 
-A row is identified by (column, kind, amplitude, member) and records every
+A row is identified by (column, member, kind, amplitude) and records every
 setting that changes its result (``SETTINGS``). A table row with the same
 identity but other settings is refused with a message (never mixed in); a
 setting missing from an older table reads as its default. A last line cut
@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 
 from . import checks
 from .column import Column
+from .ensemble import ensemble_rows
 from .pulse import pulses
 from .pulse_spec import PulseSpec
 
@@ -152,33 +153,61 @@ def as_structured(rows: list[dict]) -> np.ndarray:
     return np.array([tuple(cell(r, k) for k, _ in fields) for r in rows], dtype=fields)
 
 
-def named_columns(columns) -> list[tuple[str, Column]]:
-    """(table name, Column) of each shipped name, file path or Column."""
-    from .seeds import load_column
-    return [(f"P_c={c.confining_pressure:g}", c) if isinstance(c, Column) else (str(c), load_column(c))
-            for c in columns]
+def named_columns(columns, ensemble: bool | int = False) -> list[tuple[str, int, Column]]:
+    """(table name, member, Column) of each entry of ``columns``: a shipped
+    name, a file path or a Column (member 0), or a list of those (an ensemble
+    named after its first entry, members 0, 1, ...). With ``ensemble``, a
+    shipped name stands for its shipped ensemble (its first ``ensemble``
+    members if an int; :func:`jaxwave.load_ensemble`)."""
+    from .seeds import ensemble_names, load_column, load_ensemble
+
+    def name_of(c):
+        return f"P_c={c.confining_pressure:g}" if isinstance(c, Column) else str(c)
+
+    out = []
+    for entry in columns:
+        if isinstance(entry, (list, tuple)):
+            members = load_ensemble(list(entry))
+            out += [(name_of(entry[0]), k, c) for k, c in enumerate(members)]
+        elif ensemble and isinstance(entry, str) and not entry.endswith(".npz") and not Path(entry).exists():
+            size = None if ensemble is True else int(ensemble)
+            out += [(entry, k, c) for k, c in enumerate(load_ensemble(entry, size))]
+        else:
+            out.append((name_of(entry), 0, entry if isinstance(entry, Column) else load_column(entry)))
+    return out
+
+
+def ensemble_table(rows: list[dict]) -> list[dict]:
+    """One row per (column, kind, amplitude, settings) of a sweep's per-member
+    ``rows``: means, standard errors (``<q>_error``) and member counts
+    (:func:`jaxwave.ensemble.ensemble_rows`)."""
+    return ensemble_rows(rows, ("column", "kind", "amplitude") + tuple(k for k in SETTINGS if k != "member"))
 
 
 CPU_BATCH, ACCELERATOR_BATCH = 1, 16   # measured: on CPU a batch runs 0.43x as fast as single pulses
 
 
 def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int | None = None,
-          progress: bool = True, **pulse_options) -> list[dict]:
-    """Run every (column, amplitude, kind) pulse; returns the table rows.
+          progress: bool = True, ensemble: bool | int = False, **pulse_options) -> list[dict]:
+    """Run every (column, member, amplitude, kind) pulse; returns the table rows.
 
     Every argument is checked before the first pulse runs.
 
     Args:
-      columns: shipped names, file paths or :class:`Column` objects.
+      columns: shipped names, file paths or :class:`Column` objects, or
+        lists of them (ensembles; see :func:`named_columns`).
       amplitudes: m (piston speeds in m/s for "compression").
       kinds: "P", "S", "compression".
       table: CSV path: rows are appended as batches finish; existing rows
-        (same column, kind, amplitude and settings) are not run again, and a
-        row of the same column, kind and amplitude made with other settings
-        is a ``ValueError`` (module docstring).
+        (same column, member, kind, amplitude and settings) are not run
+        again, and a row of the same identity made with other settings is a
+        ``ValueError`` (module docstring).
       batch_size: pulses per batched program (memory grows with it); default
         1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
         16 on accelerators.
+      ensemble: run each shipped name's ensemble (True: every shipped member;
+        an int: the first that many); one row per member, which
+        :func:`ensemble_table` reduces to means and standard errors.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
         binning, subtract_control, ...).
     """
@@ -191,43 +220,39 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     unknown = sorted(set(pulse_options) - set(allowed))
     if unknown:
         raise ValueError(f"unknown pulse option {unknown[0]!r}; valid: {', '.join(allowed)}")
-    named = named_columns(columns)
-    for _, column in named:
+    named = named_columns(columns, ensemble)
+    for _, _, column in named:
         checks.sweep_pulses(column, kinds, amplitudes, pulse_options)
     amplitudes = [float(a) for a in amplitudes]
     if batch_size is None:
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
-    settings = {name: pulse_settings(column, pulse_options) for name, column in named}
-    defaults = {name: pulse_settings(column, {}) for name, column in named}
+    settings = {(name, k): {**pulse_settings(column, pulse_options), "member": k} for name, k, column in named}
+    defaults = {(name, k): {**pulse_settings(column, {}), "member": k} for name, k, column in named}
     requested = {(kind, a) for kind in kinds for a in amplitudes}
     done = _resume(table, settings, defaults, requested) if table is not None else {}
-    todo = [(name, column, kind, [a for a in amplitudes if (name, kind, a) not in done])
-            for name, column in named for kind in kinds]
-    bar = tqdm(total=len(named) * len(kinds) * len(amplitudes), initial=len(done), unit="pulse",
-               disable=not progress)
-    for name, column, kind, missing in todo:
-        for start in range(0, len(missing), batch_size):
-            batch = missing[start:start + batch_size]
-            results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
-            rows = [result_row(name, res, settings[name]) for res in results]
-            for row in rows:
-                done[(name, kind, row["amplitude"])] = row
-            if table is not None:
-                _append(table, rows)
-            bar.update(len(batch))
+    order = [(name, k, kind, a) for name, k, _ in named for kind in kinds for a in amplitudes]
+    bar = tqdm(total=len(order), initial=sum(key in done for key in order), unit="pulse", disable=not progress)
+    for name, k, column in named:
+        for kind in kinds:
+            missing = [a for a in amplitudes if (name, k, kind, a) not in done]
+            for start in range(0, len(missing), batch_size):
+                batch = missing[start:start + batch_size]
+                results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
+                rows = [result_row(name, res, settings[(name, k)]) for res in results]
+                done.update({(name, k, kind, row["amplitude"]): row for row in rows})
+                if table is not None:
+                    _append(table, rows)
+                bar.update(len(batch))
     bar.close()
-    order = {(name, kind, a): i for i, (name, kind, a) in
-             enumerate((n, k, a) for n, _ in named for k in kinds for a in amplitudes)}
-    return sorted((r for key, r in done.items() if key in order), key=lambda r: order[(r["column"], r["kind"],
-                                                                                         r["amplitude"])])
+    return [done[key] for key in order]
 
 
 def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
-    """The rows of ``table`` made with ``settings`` (per column name; a
-    setting the table lacks reads as in ``defaults``), by (column, kind,
-    amplitude), among the ``requested`` (kind, amplitude) pulses (other rows
-    stay in the table, unchecked); the table is made ready to append to
-    (torn last line cut off, header brought up to ``COLUMNS``)."""
+    """The rows of ``table`` made with ``settings`` (per (column name,
+    member); a setting the table lacks reads as in ``defaults``), by (column,
+    member, kind, amplitude), among the ``requested`` (kind, amplitude)
+    pulses (other rows stay in the table, unchecked); the table is made ready
+    to append to (torn last line cut off, header brought up to ``COLUMNS``)."""
     table = checks.writable_file(table)
     if not table.exists():
         return {}
@@ -236,12 +261,12 @@ def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
         write_table(table, rows)
     done = {}
     for number, row in enumerate(rows, start=1):
-        if row["column"] not in settings or (row["kind"], row["amplitude"]) not in requested:
+        member = int(setting_text("member", row.get("member")) or 0)
+        key = (row["column"], member)
+        if key not in settings or (row["kind"], row["amplitude"]) not in requested:
             continue
-        wanted, default = settings[row["column"]], defaults[row["column"]]
+        wanted, default = settings[key], defaults[key]
         got = {key: setting_text(key, row.get(key, "")) or setting_text(key, default[key]) for key in SETTINGS}
-        if got["member"] != setting_text("member", wanted["member"]):
-            continue
         differ = [key for key in SETTINGS if got[key] != setting_text(key, wanted[key])]
         if differ:
             raise ValueError(
@@ -249,7 +274,7 @@ def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
                 + ", ".join(f"{k}={got[k] or 'default'}" for k in differ) + "; this sweep asks "
                 + ", ".join(f"{k}={setting_text(k, wanted[k]) or 'default'}" for k in differ)
                 + ": a table resumes only rows of the same settings; write to another table or remove that row")
-        done[(row["column"], row["kind"], row["amplitude"])] = row
+        done[(row["column"], member, row["kind"], row["amplitude"])] = row
     return done
 
 

@@ -1,0 +1,99 @@
+"""Ensemble statistics: one pulse on several independent packings.
+
+A wave speed measured on one packing is one sample of the packing-to-packing
+scatter. An ensemble result keeps every member's value and reports their mean
+and its standard error, s / sqrt(n) with s the sample standard deviation
+(ddof = 1) over the members with a finite value (a member whose pulse did not
+reach the bins has none). With n < 2 finite values the standard error is NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+# The per-pulse measurements an ensemble reports as mean +- standard error.
+QUANTITIES = ("wave_speed", "wave_speed_fit", "induced_pressure", "induced_pressure_piston", "stable_pressure")
+
+
+def mean_and_error(values) -> tuple[float, float, int]:
+    """(mean, standard error of the mean, n) of the finite entries of ``values``."""
+    values = np.asarray([np.nan if v is None else v for v in values], float)
+    finite = values[np.isfinite(values)]
+    if len(finite) == 0:
+        return math.nan, math.nan, 0
+    error = float(np.std(finite, ddof=1) / math.sqrt(len(finite))) if len(finite) > 1 else math.nan
+    return float(np.mean(finite)), error, len(finite)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EnsemblePulse:
+    """The same pulse on each member of an ensemble (``members``: one
+    :class:`jaxwave.PulseResult` each, member 0 first).
+
+    ``mean(q)`` and ``error(q)`` give the mean and its standard error of a
+    quantity of ``QUANTITIES`` (m/s or Pa); ``values(q)`` the members' own.
+    """
+
+    members: tuple
+
+    @property
+    def kind(self) -> str:
+        return self.members[0].kind
+
+    @property
+    def amplitude(self) -> float:
+        return self.members[0].amplitude
+
+    @property
+    def n_members(self) -> int:
+        return len(self.members)
+
+    def values(self, quantity: str) -> np.ndarray:
+        """(M,) the members' ``quantity`` (a ``QUANTITIES`` name; NaN where a member has none)."""
+        if quantity not in QUANTITIES:
+            raise ValueError(f"quantity must be one of {', '.join(QUANTITIES)}, got {quantity!r}")
+        return np.asarray([np.nan if v is None else v for v in (m.summary()[quantity] for m in self.members)],
+                          float)
+
+    def mean(self, quantity: str) -> float:
+        return mean_and_error(self.values(quantity))[0]
+
+    def error(self, quantity: str) -> float:
+        """The standard error of the ensemble mean of ``quantity``."""
+        return mean_and_error(self.values(quantity))[1]
+
+    def summary(self) -> dict:
+        """JSON record: each quantity's mean, ``<q>_error`` and ``<q>_members``, and each member's summary."""
+        out = {"kind": self.kind, "amplitude": self.amplitude, "n_members": self.n_members}
+        for quantity in QUANTITIES:
+            mean, error, n = mean_and_error(self.values(quantity))
+            out.update({quantity: _number(mean), f"{quantity}_error": _number(error), f"{quantity}_n": n,
+                        f"{quantity}_members": [_number(v) for v in self.values(quantity)]})
+        out["members"] = [member.summary() for member in self.members]
+        return out
+
+
+def _number(x):
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def ensemble_rows(rows: list[dict], keys) -> list[dict]:
+    """Per-member table rows grouped by the values of ``keys`` (e.g. column,
+    kind, amplitude and every setting but the member): one row per group with
+    those keys, ``n_members``, ``confining_pressure`` and each quantity's
+    mean, ``<q>_error`` and ``<q>_n``; groups in first-seen order."""
+    groups: dict = {}
+    for row in rows:
+        groups.setdefault(tuple(str(row.get(k)) for k in keys), []).append(row)
+    out = []
+    for members in groups.values():
+        row = {k: members[0].get(k) for k in keys}
+        row.update(confining_pressure=members[0].get("confining_pressure"), n_members=len(members))
+        for quantity in QUANTITIES:
+            mean, error, n = mean_and_error([m.get(quantity) for m in members])
+            row.update({quantity: mean, f"{quantity}_error": error, f"{quantity}_n": n})
+        out.append(row)
+    return out
