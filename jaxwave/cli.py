@@ -102,13 +102,14 @@ def _info(args):
 
 def _pulse(args):
     from .checks import writable_file
-    from .plot import plot_energies, plot_envelopes
     from .pulse import pulse
+    from .seeds import load_ensemble
     if args.json not in (None, "-"):
         writable_file(args.json, "--json")
     if args.plots:
         Path(args.plots).mkdir(parents=True, exist_ok=True)
-    res = pulse(_load(args), kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
+    column = _load(args) if args.ensemble is None else load_ensemble(args.column, args.ensemble or None)
+    res = pulse(column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
                 dt=args.dt, record_every=args.record_every, n_periods=args.n_periods, precision=args.precision,
                 progress=True, binning=args.binning, subtract_control=args.subtract_control)
     summary = dict(column=str(args.column), **res.summary())
@@ -117,16 +118,31 @@ def _pulse(args):
         print(text)
     elif args.json:
         Path(args.json).write_text(text + "\n")
+    members = res.members if args.ensemble is not None else (res,)
     if args.plots:
-        out = Path(args.plots)
-        out.mkdir(parents=True, exist_ok=True)
-        plot_energies(res, out / f"energies-{args.kind}.png")
-        plot_envelopes([res], out / f"envelopes-{args.kind}.png")
+        _pulse_plots(members, Path(args.plots), args.kind)
     if args.json != "-":
-        print(f"{args.kind} pulse, A = {args.amplitude:g}: wave speed {summary['wave_speed']} m/s (bins 16-7), "
-              f"fit {summary['wave_speed_fit']} m/s; {res.wall_seconds:.1f} s", file=sys.stderr)
-    for warning in summary["warnings"]:
+        print(_pulse_line(args, summary, members), file=sys.stderr)
+    for warning in sorted({w for member in members for w in member.warnings}):
         print(f"warning: {warning}", file=sys.stderr)
+
+
+def _pulse_plots(members, out: Path, kind: str):
+    from .plot import plot_energies, plot_envelopes
+    plot_energies(members[0], out / f"energies-{kind}.png")
+    plot_envelopes(list(members), out / f"envelopes-{kind}.png")
+
+
+def _pulse_line(args, summary: dict, members) -> str:
+    """One line on the pulse: its speeds (ensemble: mean +- standard error over the members) and time."""
+    def speed(key):
+        value, error = summary[key], summary.get(f"{key}_error")
+        return f"{value:.5g} +- {error:.2g}" if value is not None and error is not None else str(value)
+
+    over = f" (mean +- standard error over {len(members)} packings)" if args.ensemble is not None else ""
+    seconds = sum(m.wall_seconds for m in members)
+    return (f"{args.kind} pulse, A = {args.amplitude:g}: wave speed {speed('wave_speed')} m/s (bins 16-7), "
+            f"fit {speed('wave_speed_fit')} m/s{over}; {seconds:.1f} s")
 
 
 def _columns_at(pressures, out: Path) -> list:
@@ -155,9 +171,18 @@ def _sweep(args):
     table = args.out / "sweep.csv"
     columns = _columns_at(args.pressures, args.out) if args.pressures else args.columns.split(",")
     rows = sweep(columns, args.amplitudes, args.kinds, table=table, batch_size=args.batch_size,
-                 duration=args.duration, dt=args.dt, precision=args.precision,
+                 duration=args.duration, dt=args.dt, precision=args.precision, ensemble=_ensemble_size(args),
                  binning=args.binning, subtract_control=args.subtract_control)
     print(f"{len(rows)} pulses in {table}")
+    if args.ensemble is not None:
+        from .sweep import ensemble_table, write_ensemble_table
+        write_ensemble_table(args.out / "sweep-ensemble.csv", ensemble_table(rows))
+        print(f"ensemble means and standard errors in {args.out / 'sweep-ensemble.csv'}")
+
+
+def _ensemble_size(args) -> bool | int:
+    """``--ensemble`` as sweep's ``ensemble=``: False, True (every member) or a count."""
+    return False if args.ensemble is None else (args.ensemble or True)
 
 
 def _compression(args):
@@ -173,7 +198,7 @@ def _compression(args):
 def _fit(args):
     from .powerlaw import fit_table
     result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
-                       shared_exponent=args.shared)
+                       shared_exponent=args.shared, speed_err_key=args.speed_err)
     text = json.dumps(result, indent=2)
     if args.json == "-":
         print(text)
@@ -200,6 +225,9 @@ def _measurement_options(parser):
     parser.add_argument("--subtract-control", action="store_true",
                         help="measure v - v_control per grain against the same column undriven "
                              "(run in the same batched program)")
+    parser.add_argument("--ensemble", type=positive(int), nargs="?", const=0, default=None, metavar="N",
+                        help="the same pulses on the column's shipped ensemble of independent packings "
+                             "(its first N members; all without N): means and standard errors")
 
 
 def _add_demo(sub):
@@ -290,6 +318,9 @@ def _add_fit(sub):
     fit.add_argument("--pressure", default="stable_pressure", help="pressure column")
     fit.add_argument("--speed", default="wave_speed_fit", help="speed column")
     fit.add_argument("--shared", action="store_true", help="with --by: also one exponent shared by all")
+    fit.add_argument("--speed-err", default=None,
+                     help="column of the speeds' standard errors, m/s (an ensemble table's wave_speed_fit_error): "
+                          "weights, and the fit's errors follow from them")
     fit.add_argument("--json", default=None, help="write the fit as JSON to FILE, or '-' for stdout")
     fit.set_defaults(handler=_fit)
 

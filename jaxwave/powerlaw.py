@@ -17,6 +17,12 @@ curvature: Cov(ln a, b) = s**2 H**-1, with H the Hessian of L at the optimum
 and s**2 = sum_i w_i r_i**2 / (n - 2) the residual variance; a_err = a *
 se(ln a) (delta method). Residuals are in ln v, i.e. fractional scatter.
 
+With measured standard errors of the speeds (``speed_err``, e.g. an
+ensemble's), w_i = (v_i / sigma_i)**2, the inverse variance of ln v_i, and
+s**2 = max(1, chi2 / (n - 2)): the parameter errors are the ones the speeds'
+own errors imply, inflated by the reduced chi-square when the points scatter
+about the law more than their errors allow (never shrunk below them).
+
 The same machinery fits P and S waves with one shared exponent and a
 prefactor per kind (design columns: one indicator per kind and ln P), and
 tests whether the separately fitted exponents differ (z test).
@@ -68,6 +74,7 @@ class PowerLawFit:
     loss_history: list
     a_boot_err: float | None = None
     b_boot_err: float | None = None
+    chi2_reduced: float | None = None
 
     def predict(self, pressure):
         """Speed in m/s at ``pressure`` in Pa."""
@@ -78,6 +85,7 @@ class PowerLawFit:
         return {"a": _number(self.a), "b": _number(self.b), "a_err": _number(self.a_err),
                 "b_err": _number(self.b_err), "a_boot_err": _number(self.a_boot_err),
                 "b_boot_err": _number(self.b_boot_err), "n": self.n, "residual_std": _number(self.residual_std),
+                "chi2_reduced": _number(self.chi2_reduced),
                 "covariance": [[_number(c) for c in row] for row in self.covariance],
                 "loss_history": [_number(x) for x in self.loss_history]}
 
@@ -192,8 +200,9 @@ def _design(log_p, group, n_groups, w):
     return design, to_physical
 
 
-def _fit(log_p, log_v, w, group, n_groups, steps, learning_rate):
-    """Weighted log-log fit; (ln a_k..., b), their covariance, s, loss history, design and T."""
+def _fit(log_p, log_v, w, group, n_groups, steps, learning_rate, known_errors: bool = False):
+    """Weighted log-log fit; (ln a_k..., b), their covariance, s, loss history, design and T.
+    ``known_errors``: w are inverse variances, so the covariance uses max(1, s**2)."""
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     design, to_physical = _design(log_p, group, n_groups, w)
@@ -201,7 +210,8 @@ def _fit(log_p, log_v, w, group, n_groups, steps, learning_rate):
     theta, hessian = np.asarray(theta), np.asarray(hessian)
     residual = log_v - design @ theta
     variance = float(np.sum(w * residual**2)) / (len(log_v) - design.shape[1])
-    covariance = to_physical @ (variance * np.linalg.inv(hessian)) @ to_physical.T
+    scale = max(1.0, variance) if known_errors else variance
+    covariance = to_physical @ (scale * np.linalg.inv(hessian)) @ to_physical.T
     return (to_physical @ theta, covariance, math.sqrt(variance), [float(x) for x in np.asarray(history)],
             design, to_physical)
 
@@ -233,13 +243,17 @@ def _clean(pressure, speed, weights, name=""):
     return pressure, speed, weights
 
 
-def fit_power_law(pressure, speed, weights=None, *, bootstrap: int = 0, seed: int = 0, steps: int = STEPS,
-                  learning_rate: float | None = None) -> PowerLawFit:
+def fit_power_law(pressure, speed, weights=None, *, speed_err=None, bootstrap: int = 0, seed: int = 0,
+                  steps: int = STEPS, learning_rate: float | None = None) -> PowerLawFit:
     """Fit v = a * P**b to speeds ``speed`` (m/s) at pressures ``pressure`` (Pa).
 
     Args:
       weights: non-negative per-point weights on the squared log residuals
         (None: all 1); points with weight 0 are left out.
+      speed_err: standard errors of the speeds, m/s (e.g. an ensemble's),
+        instead of ``weights``: w = (v / err)**2, and the errors of a and b
+        follow from them (module docstring); points whose error is not a
+        finite number > 0 are left out.
       bootstrap: number of resamples of (P, v, w) pairs for a_boot_err and
         b_boot_err (0: none); drawn with ``numpy.random.default_rng(seed)``.
         Degenerate resamples (one distinct pressure) are skipped.
@@ -252,11 +266,15 @@ def fit_power_law(pressure, speed, weights=None, *, bootstrap: int = 0, seed: in
     """
     if not (isinstance(bootstrap, int) and bootstrap >= 0):
         raise ValueError(f"bootstrap must be an integer >= 0, got {bootstrap!r}")
+    if speed_err is not None:
+        if weights is not None:
+            raise ValueError("give weights or speed_err, not both")
+        weights = inverse_variance_weights(speed, speed_err)
     pressure, speed, weights = _clean(pressure, speed, weights)
     log_p, log_v = np.log(pressure), np.log(speed)
     group = np.zeros(len(log_p), int)
     (log_a, b), covariance, s, history, design, to_physical = _fit(log_p, log_v, weights, group, 1, steps,
-                                                                   learning_rate)
+                                                                   learning_rate, speed_err is not None)
     a = math.exp(log_a)
     a_boot_err = b_boot_err = None
     if bootstrap:
@@ -269,7 +287,18 @@ def fit_power_law(pressure, speed, weights=None, *, bootstrap: int = 0, seed: in
         b_boot_err = float(np.std(params[:, 1], ddof=1))
     return PowerLawFit(a=a, b=float(b), a_err=a * math.sqrt(covariance[0, 0]), b_err=math.sqrt(covariance[1, 1]),
                        n=len(log_v), residual_std=s, covariance=covariance, loss_history=history,
-                       a_boot_err=a_boot_err, b_boot_err=b_boot_err)
+                       a_boot_err=a_boot_err, b_boot_err=b_boot_err,
+                       chi2_reduced=s**2 if speed_err is not None else None)
+
+
+def inverse_variance_weights(speed, speed_err) -> np.ndarray:
+    """(n,) weights (v / err)**2 of ln v; 0 where ``speed_err`` (m/s) is not a finite number > 0."""
+    speed, speed_err = np.asarray(speed, float), np.asarray(
+        [np.nan if e is None else e for e in np.atleast_1d(speed_err)], float)
+    if speed_err.shape != speed.shape:
+        raise ValueError(f"speed_err must have the same length as speed, got {speed_err.shape} and {speed.shape}")
+    usable = np.isfinite(speed_err) & (speed_err > 0) & np.isfinite(speed)
+    return np.where(usable, (np.where(usable, speed, 1.0) / np.where(usable, speed_err, 1.0)) ** 2, 0.0)
 
 
 def fit_power_law_traced(pressure, speed, steps: int = STEPS):
@@ -315,7 +344,8 @@ def _kinds(table, kind_key):
 
 
 def fit_power_law_by_kind(table, shared_exponent: bool = False, *, pressure_key: str = "stable_pressure",
-                          speed_key: str = "wave_speed", kind_key: str = "kind", **kw) -> JointPowerLawFit:
+                          speed_key: str = "wave_speed", kind_key: str = "kind", speed_err_key: str | None = None,
+                          **kw) -> JointPowerLawFit:
     """Fit v = a * P**b to each kind ('P', 'S') of a table of pulses.
 
     Args:
@@ -325,25 +355,33 @@ def fit_power_law_by_kind(table, shared_exponent: bool = False, *, pressure_key:
       pressure_key: the pressure column, Pa ("stable_pressure" or
         "confining_pressure"); speed_key: the speed column, m/s.
       kind_key: the column that groups the rows.
+      speed_err_key: a column of the speeds' standard errors, m/s (e.g.
+        ``wave_speed_fit_error`` of an ensemble table): the fits weigh by
+        them (``speed_err`` of :func:`fit_power_law`).
       kw: passed to :func:`fit_power_law` for the per-kind fits (bootstrap,
         seed, steps, learning_rate); steps and learning_rate also drive the
         shared fit.
     """
     kinds_of_rows = _kinds(table, kind_key)
     pressure, speed = _column(table, pressure_key), _column(table, speed_key)
+    errors = None if speed_err_key is None else _column(table, speed_err_key)
     kinds = tuple(sorted(set(kinds_of_rows)))
     fits, cleaned = {}, {}
     for kind in kinds:
         rows = kinds_of_rows == kind
-        cleaned[kind] = _clean(pressure[rows], speed[rows], None, name=f"{kind_key} {kind!r}")
-        fits[kind] = fit_power_law(*cleaned[kind][:2], **kw)
+        err = None if errors is None else errors[rows]
+        weights = None if err is None else inverse_variance_weights(speed[rows], err)
+        cleaned[kind] = _clean(pressure[rows], speed[rows], weights, name=f"{kind_key} {kind!r}")
+        fits[kind] = fit_power_law(pressure[rows], speed[rows], speed_err=err, **kw)
     shared = None
     if shared_exponent:
         group = np.concatenate([np.full(len(cleaned[k][0]), i) for i, k in enumerate(kinds)])
         log_p = np.log(np.concatenate([cleaned[k][0] for k in kinds]))
         log_v = np.log(np.concatenate([cleaned[k][1] for k in kinds]))
-        params, covariance, s, history, _, _ = _fit(log_p, log_v, np.ones_like(log_v), group, len(kinds),
-                                                    kw.get("steps", STEPS), kw.get("learning_rate"))
+        weights = np.concatenate([cleaned[k][2] for k in kinds])
+        params, covariance, s, history, _, _ = _fit(log_p, log_v, weights, group, len(kinds),
+                                                    kw.get("steps", STEPS), kw.get("learning_rate"),
+                                                    errors is not None)
         a = {k: math.exp(params[i]) for i, k in enumerate(kinds)}
         shared = SharedExponentFit(kinds=kinds, a=a, a_err={k: a[k] * math.sqrt(covariance[i, i])
                                                             for i, k in enumerate(kinds)},
@@ -383,19 +421,23 @@ def read_table(path) -> list[dict]:
 
 
 def fit_table(path, by: str | None = "kind", *, pressure_key: str = "stable_pressure",
-              speed_key: str = "wave_speed", shared_exponent: bool = False, **kw) -> dict:
+              speed_key: str = "wave_speed", shared_exponent: bool = False, speed_err_key: str | None = None,
+              **kw) -> dict:
     """Fit the CSV table at ``path`` (see :func:`read_table`); a JSON-ready dict.
 
     by: the column to fit separately ("kind": P and S, with the exponent
-    test), or None for one fit over all rows. kw go to :func:`fit_power_law`.
+    test), or None for one fit over all rows. speed_err_key: a column of the
+    speeds' standard errors (weights; see :func:`fit_power_law`). kw go to
+    :func:`fit_power_law`.
     """
     rows = read_table(path)
     if by is None:
         if shared_exponent:
             raise ValueError("shared_exponent needs by (e.g. by='kind')")
-        fit = fit_power_law(_column(rows, pressure_key), _column(rows, speed_key), **kw).to_dict()
+        err = None if speed_err_key is None else _column(rows, speed_err_key)
+        fit = fit_power_law(_column(rows, pressure_key), _column(rows, speed_key), speed_err=err, **kw).to_dict()
     else:
         fit = fit_power_law_by_kind(rows, shared_exponent, pressure_key=pressure_key, speed_key=speed_key,
-                                    kind_key=by, **kw).to_dict()
+                                    kind_key=by, speed_err_key=speed_err_key, **kw).to_dict()
     return {"table": str(path), "by": by, "pressure_key": pressure_key, "speed_key": speed_key,
-            "n_rows": len(rows), "fit": fit}
+            "speed_err_key": speed_err_key, "n_rows": len(rows), "fit": fit}

@@ -296,14 +296,32 @@ def _result(engine: Engine, start: Scene, material: Material, state: State, reco
 
 def _batch_engine(scenes, material: Material, dt: float, record_every: int, bins: BinSpec | None,
                   precision: str):
-    """The one engine of a batch's scenes (a ValueError if they differ in structure)."""
-    options = bin_options(bins)
-    engine = make_engine(scenes[0], material, dt, record_every=record_every, precision=precision, **options)
-    for scene in scenes[1:]:
-        if make_engine(scene, material, dt, record_every=record_every, precision=precision,
+    """The one engine of a batch's scenes, built for their covering scene
+    (:func:`covering_scene`); a ValueError if they differ in structure."""
+    options = dict(record_every=record_every, precision=precision, **bin_options(bins))
+    cover = covering_scene(scenes)
+    engine = make_engine(cover, material, dt, **options)
+    for scene in scenes:
+        if make_engine(dataclasses.replace(scene, height=cover.height, radius=cover.radius), material, dt,
                        **options) is not engine:
             raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
     return engine
+
+
+def covering_scene(scenes) -> Scene:
+    """``scenes[0]`` with the highest domain top and, particle by particle,
+    the largest radius of all ``scenes``: its engine's neighbour rows (cutoff
+    2 r_max + skin, cells up to the top) hold the contacts of every scene.
+    Scenes of one column under several pulses are their own cover; the
+    packings of an ensemble differ in radii and bed height."""
+    first = scenes[0]
+    if any(s.n_particles != first.n_particles for s in scenes):
+        raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt); "
+                         f"their particle counts are {sorted({s.n_particles for s in scenes})}")
+    if len(scenes) == 1:
+        return first
+    return dataclasses.replace(first, height=max(float(s.height) for s in scenes),
+                               radius=np.max([s.radius for s in scenes], axis=0))
 
 
 def _member(tree, k: int):

@@ -278,6 +278,17 @@ def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
     return done
 
 
+def write_ensemble_table(path, rows: list[dict]):
+    """Write :func:`ensemble_table` rows as a CSV table (replacing ``path``)."""
+    path = Path(path)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["column"])
+    writer.writeheader()
+    writer.writerows([{k: ("" if v is None or (isinstance(v, float) and np.isnan(v)) else v)
+                       for k, v in row.items()} for row in rows])
+    path.write_text(text.getvalue())
+
+
 def write_table(path, rows):
     """Write sweep rows as a new CSV table (replacing ``path`` in one step)."""
     path = Path(path)

@@ -83,6 +83,28 @@ def test_weights_match_closed_form_wls():
     assert abs(unweighted.b - fit.b) > 1e-4  # the weights matter
 
 
+@pytest.mark.parametrize("scatter", [0.5, 3.0])   # the points scatter less / more than their errors say
+def test_speed_errors_weigh_and_set_the_errors_like_closed_form_wls(scatter):
+    rng = np.random.default_rng(8)
+    sigma = rng.uniform(0.005, 0.04, len(PRESSURE))          # relative standard errors of the speeds
+    speed = 75.0 * PRESSURE**0.18 * np.exp(scatter * sigma * rng.normal(size=len(PRESSURE)))
+    err = sigma * speed
+    err[4] = np.nan                                            # an ensemble with one finite member: left out
+    fit = fit_power_law(PRESSURE, speed, speed_err=err)
+    keep = np.isfinite(err)
+    design = np.column_stack([np.ones(keep.sum()), np.log(PRESSURE[keep])])
+    w = 1.0 / sigma[keep] ** 2
+    coef = np.linalg.solve(design.T @ (w[:, None] * design), design.T @ (w * np.log(speed[keep])))
+    chi2 = np.sum(w * (np.log(speed[keep]) - design @ coef) ** 2) / (keep.sum() - 2)
+    cov = max(1.0, chi2) * np.linalg.inv(design.T @ (w[:, None] * design))
+    assert fit.n == keep.sum() and fit.chi2_reduced == pytest.approx(chi2, rel=1e-6)
+    assert (fit.a, fit.b) == (pytest.approx(math.exp(coef[0]), rel=1e-6), pytest.approx(coef[1], rel=1e-6))
+    assert fit.b_err == pytest.approx(math.sqrt(cov[1, 1]), rel=1e-6)
+    assert (chi2 < 1) == (scatter < 1)                        # both branches of max(1, chi2) are exercised
+    with pytest.raises(ValueError, match="weights or speed_err"):
+        fit_power_law(PRESSURE, speed, np.ones(len(PRESSURE)), speed_err=err)
+
+
 def test_bootstrap_close_to_analytic():
     pressure = np.geomspace(10.0, 1e4, 200)
     speed = noisy_speed(pressure, 150.0, 0.2, 0.05, seed=1)
