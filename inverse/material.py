@@ -87,13 +87,17 @@ class Target:
     """One measured condition: ``column`` (a shipped name, file or Column),
     ``kind``, ``amplitude`` (m; m/s for a compression), and the measured
     ``wave_speed`` (m/s) and/or ``arrival_times`` ((n_bins,) s, NaN: not
-    measured)."""
+    measured). ``column`` may be an ensemble (a list of columns): the
+    simulated speed is then the members' mean. ``wave_speed_error``: the
+    standard error of the measured speed, m/s (e.g. over the packings it was
+    measured on); see :func:`invert_material`."""
 
     column: object
     kind: str
     amplitude: float
     wave_speed: float | None = None
     arrival_times: np.ndarray | None = None
+    wave_speed_error: float | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -106,12 +110,18 @@ class Target:
             raise ValueError(f"target wave_speed must be a positive number of m/s, got {self.wave_speed}")
         if self.arrival_times is not None and not np.isfinite(self.arrival_times).sum() >= 2:
             raise ValueError("target arrival_times need at least two measured (finite) bins")
+        if self.wave_speed_error is not None and not (np.isfinite(self.wave_speed_error)
+                                                      and self.wave_speed_error > 0):
+            raise ValueError(f"target wave_speed_error must be a positive number of m/s, got {self.wave_speed_error}")
+        if self.wave_speed_error is not None and self.wave_speed is None:
+            raise ValueError("a target's wave_speed_error needs its wave_speed")
 
 
 def read_targets(path, column=None) -> list[Target]:
     """Targets from a CSV with columns ``kind``, ``amplitude`` and
-    ``wave_speed`` and/or ``arrival_times`` (space-separated s), and
-    ``column`` (or the ``column`` argument). A sweep table is a valid file."""
+    ``wave_speed`` and/or ``arrival_times`` (space-separated s), optionally
+    ``wave_speed_error``, and ``column`` (or the ``column`` argument). A
+    sweep table, or its ensemble table, is a valid file."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"target file {path} does not exist")
@@ -131,9 +141,11 @@ def read_targets(path, column=None) -> list[Target]:
         try:
             speed = row.get("wave_speed") or None
             times = row.get("arrival_times") or None
+            error = row.get("wave_speed_error") or None
             targets.append(Target(row.get("column") or column, row["kind"], float(row["amplitude"]),
                                   None if speed is None else float(speed),
-                                  None if times is None else np.array([float(t) for t in times.split()])))
+                                  None if times is None else np.array([float(t) for t in times.split()]),
+                                  None if error is None else float(error)))
         except (TypeError, ValueError) as error:
             raise ValueError(f"target file {path}, line {line}: {error}") from None
     return targets
@@ -169,42 +181,78 @@ class InversionResult:
                 "evaluations": self.evaluations, "converged": self.converged, "seconds": self.seconds}
 
 
+def _key(column):
+    """A hashable identity of a target's column (an ensemble: of its members)."""
+    if isinstance(column, (list, tuple)):
+        return tuple(_key(c) for c in column)
+    return str(column) if isinstance(column, (str, Path)) else id(column)
+
+
 def _conditions(targets, material, pulse_options):
-    """Group the targets by (column, kind): (program, amplitudes, targets) each."""
+    """Group the targets by (column, kind): (programs: one per ensemble
+    member, amplitudes, targets) each."""
     groups = {}
     for t in targets:
-        key = (id(t.column) if not isinstance(t.column, (str, Path)) else str(t.column), t.kind)
-        groups.setdefault(key, []).append(t)
+        groups.setdefault((_key(t.column), t.kind), []).append(t)
     out = []
     for members in groups.values():
         first = members[0]
-        program = differentiable_pulse(first.column, first.kind, first.amplitude, material=material,
-                                       **pulse_options)
-        out.append((program, np.array([t.amplitude for t in members]), members))
+        columns = list(first.column) if isinstance(first.column, (list, tuple)) else [first.column]
+        programs = [differentiable_pulse(c, first.kind, first.amplitude, material=material, **pulse_options)
+                    for c in columns]
+        out.append((programs, np.array([t.amplitude for t in members]), members))
     return out
 
 
-def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
-                    steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
-                    noise: float | None = None,
-                    bins=(16, 7), progress: bool = True, **pulse_options) -> InversionResult:
-    """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
+def _material_at(z, names, initial: Material) -> Material:
+    """``initial`` with ``names`` set from the unconstrained coordinates ``z``."""
+    return dataclasses.replace(initial.astype(jnp.float64),
+                               **{n: _from_free(n, z[i], initial) for i, n in enumerate(names)})
 
-    Args:
-      column: the column of targets that do not name one (or of a target file).
-      targets: :class:`Target` objects, dicts of their fields, or a CSV path
-        (:func:`read_targets`).
-      params: Material fields or aliases ("E", "nu", "rho", "mu", "e").
-      initial: the starting material (default the column's); its model terms
-        (friction, damping) are kept.
-      steps: optimiser steps at most; optimizer: an optax
-        GradientTransformation (default ``optax.lbfgs()``).
-      tolerance: stop when the loss is below this, or (converged to a
-        stationary point) the gradient norm below ``gradient_tolerance``.
-      noise: relative 1-sigma of the targets, for ``std``.
-      bins: the speed's bins (two, numbered from 1) or "fit".
-      pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
-    """
+
+def _speed_residual(speeds, target: Target):
+    """ln(mean simulated speed / measured); with the target's standard error,
+    over the relative standard error of the difference: the target's and the
+    simulated ensemble mean's (members' scatter / sqrt(M)) in quadrature."""
+    speeds = jnp.stack(speeds)
+    mean = jnp.mean(speeds)
+    r = jnp.log(mean) - math.log(target.wave_speed)
+    if target.wave_speed_error is None:
+        return r
+    spread = (jax.lax.stop_gradient(jnp.var(speeds, ddof=1) / len(speeds) / mean**2) if len(speeds) > 1
+              else 0.0)
+    return r / jnp.sqrt((target.wave_speed_error / target.wave_speed) ** 2 + spread)
+
+
+def _times_residual(times, target: Target):
+    """(t - t*) / mean(t*) per bin, 0 where either run did not reach it."""
+    measured = jnp.asarray(target.arrival_times)
+    both = jnp.isfinite(measured) & jnp.isfinite(times)
+    scale = float(np.nanmean(target.arrival_times))
+    return jnp.where(both, (times - jnp.where(both, measured, 0.0)) / scale, 0.0)
+
+
+def _residual_fn(conditions, names, initial: Material, bins):
+    """``residuals(z)``: one per speed target and n_bins per arrival-time
+    target, from each condition's members (their mean speed, mean times)."""
+    def residuals(z):
+        material = _material_at(z, names, initial)
+        out = []
+        for programs, amplitudes, targets in conditions:
+            times = [jax.vmap(lambda a, p=p: p.arrival_times(material, amplitude=a, axis_name=BATCH),
+                              axis_name=BATCH)(shard_batch(amplitudes))[:len(targets)] for p in programs]
+            for k, t in enumerate(targets):
+                if t.wave_speed is not None:
+                    out.append(_speed_residual([p.speed_of(ts[k], bins) for p, ts in zip(programs, times)], t))
+                if t.arrival_times is not None:
+                    out.append(_times_residual(sum(ts[k] for ts in times) / len(times), t))
+        return jnp.concatenate([jnp.atleast_1d(r) for r in out])
+
+    return residuals
+
+
+def _checked(column, targets, params, initial, noise):
+    """(parameter names, targets, initial material), validated."""
     from jaxwave.seeds import load_column
     names = tuple(parameter_name(p) for p in params)
     if not names or len(set(names)) != len(names):
@@ -214,41 +262,25 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     targets = [t if isinstance(t, Target) else Target(**{"column": column, **t}) for t in targets]
     if not targets:
         raise ValueError("targets must hold at least one condition")
+    with_error = {t.wave_speed_error is not None for t in targets if t.wave_speed is not None}
+    if len(with_error) > 1:
+        raise ValueError("give every speed target a wave_speed_error, or none")
+    if with_error == {True} and noise is not None:
+        raise ValueError("noise and the targets' wave_speed_error both set the uncertainty: give one")
     if initial is None:
         source = column if column is not None else targets[0].column
+        source = source[0] if isinstance(source, (list, tuple)) else source
         initial = (source if isinstance(source, Column) else load_column(source)).material
     for name in names:
         if name == "friction" and not initial.frictional:
             raise ValueError("inverting friction needs a frictional initial material (friction > 0)")
         if name == "damping_coefficient" and initial.damping is None:
             raise ValueError("inverting the damping coefficient needs a damped initial material")
-    start = time.perf_counter()
-    conditions = _conditions(targets, initial, pulse_options)
+    return names, targets, initial
 
-    def residuals(z):
-        material = dataclasses.replace(initial.astype(jnp.float64),
-                                       **{n: _from_free(n, z[i], initial) for i, n in enumerate(names)})
-        out = []
-        for program, amplitudes, members in conditions:
-            def one(a):
-                return program.arrival_times(material, amplitude=a, axis_name=BATCH)
-            times = jax.vmap(one, axis_name=BATCH)(shard_batch(amplitudes))[:len(members)]
-            for k, t in enumerate(members):
-                if t.wave_speed is not None:
-                    v = program.speed_of(times[k], bins)
-                    out.append(jnp.log(v) - math.log(t.wave_speed))
-                if t.arrival_times is not None:
-                    measured = jnp.asarray(t.arrival_times)
-                    both = jnp.isfinite(measured) & jnp.isfinite(times[k])
-                    scale = float(np.nanmean(t.arrival_times))
-                    out.append(jnp.where(both, (times[k] - jnp.where(both, measured, 0.0)) / scale, 0.0))
-        return jnp.concatenate([jnp.atleast_1d(r) for r in out])
 
-    def loss(z):
-        r = residuals(z)
-        return jnp.mean(r**2)
-
-    z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
+def _minimise(loss, z, names, initial, steps, optimizer, tolerance, gradient_tolerance, progress):
+    """Optax steps on ``loss(z)``: (z, history, converged, evaluations)."""
     if optimizer is None:
         opt, value_and_grad = optax.lbfgs(), optax.value_and_grad_from_state(loss)
     else:
@@ -268,8 +300,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     history, converged, evaluations = [], False, 0
     for k in range(steps):
         new_z, new_state, value, grad = step(z, state)
-        searched = optax.tree_utils.tree_get(new_state, "num_linesearch_steps", 0)
-        evaluations += 1 + int(searched)
+        evaluations += 1 + int(optax.tree_utils.tree_get(new_state, "num_linesearch_steps", 0))
         entry = {"step": k, "loss": float(value), "gradient_norm": float(jnp.linalg.norm(grad)),
                  **{n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}}
         history.append(entry)
@@ -285,18 +316,69 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
             converged = True
             break
         z, state = new_z, new_state
+    return z, history, converged, evaluations
 
+
+def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
+    """(values, std, std_per_percent, residuals at z) from the curvature
+    (module docstring); ``weighted``: the residuals are over their standard
+    errors, so s = sqrt(max(1, chi2 / dof))."""
     r = np.asarray(jax.jit(residuals)(z))
     jac = np.asarray(jax.jit(jax.jacfwd(residuals))(z))
     precision = np.linalg.pinv(jac.T @ jac)
     dof = len(r) - len(names)
-    s = noise if noise is not None else (math.sqrt(float(np.sum(r**2)) / dof) if dof > 0 else math.nan)
+    chi2 = float(np.sum(r**2)) / dof if dof > 0 else math.nan
+    if weighted:
+        s = math.sqrt(max(1.0, chi2)) if dof > 0 else 1.0
+    else:
+        s = noise if noise is not None else math.sqrt(chi2)
     values = {n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}
     # d value / d z: value for ln-parameters, the logistic slope for bounded ones
     slope = {n: float(jax.grad(lambda q, n=n: _from_free(n, q, initial))(z[i])) for i, n in enumerate(names)}
     std = {n: abs(slope[n]) * s * math.sqrt(precision[i, i]) for i, n in enumerate(names)}
     per_percent = {n: abs(slope[n]) * 0.01 * math.sqrt(precision[i, i]) / abs(values[n]) for i, n in
                    enumerate(names)}
-    material = dataclasses.replace(initial, **values)
-    return InversionResult(material, values, std, per_percent, history, [h["loss"] for h in history], r,
-                           evaluations, converged, time.perf_counter() - start)
+    return values, std, per_percent, r
+
+
+def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
+                    steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
+                    noise: float | None = None,
+                    bins=(16, 7), progress: bool = True, **pulse_options) -> InversionResult:
+    """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
+
+    Args:
+      column: the column of targets that do not name one (or of a target
+        file): a column, or an ensemble (a list of columns), whose mean speed
+        is fitted.
+      targets: :class:`Target` objects, dicts of their fields, or a CSV path
+        (:func:`read_targets`).
+      params: Material fields or aliases ("E", "nu", "rho", "mu", "e").
+      initial: the starting material (default the column's); its model terms
+        (friction, damping) are kept.
+      steps: optimiser steps at most; optimizer: an optax
+        GradientTransformation (default ``optax.lbfgs()``).
+      tolerance: stop when the loss is below this, or (converged to a
+        stationary point) the gradient norm below ``gradient_tolerance``.
+      noise: relative 1-sigma of the targets, for ``std``. Targets with a
+        ``wave_speed_error`` set it themselves: each speed residual is over
+        the standard error of the difference (the target's and the simulated
+        ensemble mean's), so ``std`` includes the packing-to-packing scatter
+        on both sides, inflated by sqrt(chi2 / dof) when that exceeds 1.
+      bins: the speed's bins (two, numbered from 1) or "fit".
+      pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
+    """
+    names, targets, initial = _checked(column, targets, params, initial, noise)
+    start = time.perf_counter()
+    residuals = _residual_fn(_conditions(targets, initial, pulse_options), names, initial, bins)
+
+    def loss(z):
+        return jnp.mean(residuals(z) ** 2)
+
+    z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
+    z, history, converged, evaluations = _minimise(loss, z, names, initial, steps, optimizer, tolerance,
+                                                   gradient_tolerance, progress)
+    weighted = any(t.wave_speed_error is not None for t in targets)
+    values, std, per_percent, r = _uncertainty(residuals, z, names, initial, noise, weighted)
+    return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, history,
+                           [h["loss"] for h in history], r, evaluations, converged, time.perf_counter() - start)

@@ -159,7 +159,22 @@ def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = Non
     pure and traceable (see the module docstring); ``bins``: two bins
     (numbered from 1) or "fit". ``amplitude`` m (m/s for a compression) and
     ``frequency`` Hz override the drive's. ``f.program`` is the
-    :class:`DifferentiablePulse`."""
+    :class:`DifferentiablePulse`.
+
+    For an ensemble (a list of columns, e.g. :func:`jaxwave.load_ensemble`),
+    ``f`` is the mean of the members' speeds and ``f.programs`` their
+    programs: its derivative is that of the ensemble mean, which follows the
+    trend of the speed where one packing's follows that packing's wiggles
+    (docs/design.md)."""
+    if isinstance(column, (list, tuple)):
+        from .seeds import load_ensemble
+        programs = [differentiable_pulse(c, kind, amplitude, **pulse_options) for c in load_ensemble(list(column))]
+
+        def mean(material, amplitude=None, frequency=None):
+            return sum(p.wave_speed(material, amplitude, frequency, bins) for p in programs) / len(programs)
+
+        mean.programs, mean.program = programs, programs[0]
+        return mean
     program = differentiable_pulse(column, kind, amplitude, **pulse_options)
 
     def f(material, amplitude=None, frequency=None):

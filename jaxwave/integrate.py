@@ -30,7 +30,7 @@ from .fire import fire_fn
 from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, particles_of
 from .loads import ContactInputs, contact_forces_fn, force_fn
 from .material import Material
-from .neighbors import GrainRows
+from .neighbors import GrainRows, clear_cell_list_fns
 from .rows import RowSpec, allocate_bodies, allocate_grains, row_spec
 from .scene import Scene
 from .verlet import State, verlet
@@ -74,6 +74,17 @@ class Engine:
 
 
 _ENGINES: dict = {}
+
+
+def clear_caches():
+    """Drop every compiled engine and jax's compiled programs (they are rebuilt
+    on demand; results do not change). A process that compiles tens of
+    thousands of programs (a test session over many structures) otherwise
+    runs into Linux's limit on memory mappings (``vm.max_map_count``, 65530:
+    about three per compiled program) and XLA crashes while compiling."""
+    _ENGINES.clear()
+    clear_cell_list_fns()
+    jax.clear_caches()
 
 
 def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,

@@ -112,6 +112,11 @@ def _compact(neighbors, position, radius, skin, displacement, width: int):
 _CELL_LIST_FNS: dict = {}
 
 
+def clear_cell_list_fns():
+    """Forget the cell-list functions kept by :func:`_canonical`."""
+    _CELL_LIST_FNS.clear()
+
+
 def _canonical(fns, neighbors):
     """``neighbors`` with the cell-list functions of the first allocation from
     ``fns``: jax-md makes an equivalent but new object at every allocation,

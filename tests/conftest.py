@@ -7,6 +7,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column
+from jaxwave.integrate import clear_caches
 
 LL = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
 
@@ -34,6 +35,14 @@ def top_of_seed(depth=0.25):
     shift = (c.position[grains, 1] - c.radius[grains]).min()
     return dataclasses.replace(c, position=c.position[keep] - np.array([0.0, shift, 0.0]),
                                radius=c.radius[keep], group=c.group[keep], bed_height=float(c.bed_height - shift))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def fresh_compilations():
+    """Each test module compiles afresh: one session compiles too many programs
+    for the process's memory mappings otherwise (:func:`jaxwave.integrate.clear_caches`)."""
+    yield
+    clear_caches()
 
 
 @pytest.fixture
