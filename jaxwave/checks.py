@@ -147,52 +147,5 @@ def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
                       f"stresses follow single grains; use n_bins <= {most}", ResolutionWarning, stacklevel=4)
 
 
-def pulse_spec_fields(spec):
-    """Check every field of a :class:`~jaxwave.pulse_spec.PulseSpec`
-    (types, ranges, at least one record)."""
-    from .drive import KINDS, validate_drive    # drive builds on scene, which uses these checks
-    one_of("kind", spec.kind, KINDS)
-    number("amplitude", spec.amplitude, "m, or m/s for a compression")
-    period, dt = positive("period", spec.period, "s"), positive("dt", spec.dt, "s")
-    duration = positive("duration", spec.duration, "s")
-    record_every = positive_int("record_every", spec.record_every)
-    positive_int("n_bins", spec.n_bins)
-    one_of("precision", spec.precision, PRECISIONS)
-    if not isinstance(spec.n_periods, (numbers.Integral, np.integer)) or isinstance(spec.n_periods, bool):
-        raise ValueError(f"n_periods must be a positive integer, got {spec.n_periods!r}")
-    for name in ("shear_depth", "skin"):
-        if getattr(spec, name) is not None:
-            positive(name, getattr(spec, name), "m")
-    validate_drive(spec.kind, float(spec.amplitude), period, dt, spec.n_periods)
-    if spec.n_steps == 0:
-        raise ValueError(f"duration must hold at least one record (record_every x dt = {record_every * dt:.3g} s), "
-                         f"got {duration:.3g} s")
-
-
-def pulse_on_column(column, spec, material, summarised: bool = False):
-    """Check what a pulse ``spec`` needs of ``column`` and ``material``
-    (``summarised``: its ``PulseResult.summary()`` is reported, so the
-    default speed bins must exist); warn where bins are thinner than a grain."""
-    from .pulse import SPEED_BINS, WINDOW
-    material_or_none(material)
-    if summarised:
-        (lo, hi), (a, b) = WINDOW, SPEED_BINS
-        n_bins_for_window(spec.n_bins, max(hi, a, b), f"the summary's wave speed is measured between bins {a} "
-                          f"and {b} and its induced pressure over bins {lo}..{hi}")
-    grains = column.group == 0
-    bin_resolution(spec.n_bins, column.bed_height, 2 * float(np.mean(column.radius[grains])))
-
-
-def sweep_pulses(column, kinds, amplitudes, options: dict):
-    """Check every pulse of a sweep on ``column`` (``options``: PulseSpec
-    fields and ``material``) before the first runs."""
-    from .pulse_spec import pulse_spec
-    settings = {k: v for k, v in options.items() if k != "material"}
-    specs = [pulse_spec(kind=kind, amplitude=number("amplitude", a, "m, or m/s for a compression"), **settings)
-             for kind in kinds for a in amplitudes]
-    for spec in specs[:1]:
-        pulse_on_column(column, spec, options.get("material"), summarised=True)
-
-
 def _unit(unit: str) -> str:
     return f" ({unit})" if unit else ""

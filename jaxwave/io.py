@@ -108,6 +108,53 @@ def write_lammps_data(column: Column, path, velocity=None) -> Path:
     return path
 
 
+def _lammps_sections(lines):
+    """A data file's header ({"atoms": N, "x"/"y"/"z": (lo, hi)}) and sections
+    ({name: {"style": text after '#', "rows": [words]}})."""
+    header, sections, current = {}, {}, None
+    for raw in lines[1:]:
+        line = raw.split("#")[0].strip()
+        words = line.split()
+        if not words:
+            continue
+        if line in ("Atoms", "Velocities", "Masses") or line.startswith("Atoms"):
+            current = line.split()[0]
+            sections[current] = {"style": raw.split("#")[1].strip() if "#" in raw else "", "rows": []}
+        elif current is None:
+            if line.endswith("atoms"):
+                header["atoms"] = int(words[0])
+            for axis in "xyz":
+                if line.endswith(f"{axis}lo {axis}hi"):
+                    header[axis] = (float(words[0]), float(words[1]))
+        elif words[0].isalpha():
+            current = words[0]
+            sections[current] = {"style": "", "rows": []}
+        else:
+            sections[current]["rows"].append(words)
+    return header, sections
+
+
+def _atoms_table(path, header: dict, sections: dict) -> np.ndarray:
+    """(N, 7) id, type, diameter, density, x, y, z of the Atoms section, by id."""
+    if "atoms" not in header or "Atoms" not in sections:
+        raise ValueError(f"{path}: not a LAMMPS data file (no atom count or no Atoms section)")
+    style, rows = sections["Atoms"]["style"], sections["Atoms"]["rows"]
+    if style and style != "sphere":
+        raise ValueError(f"{path}: Atoms section is atom_style {style!r}; jaxwave needs atom_style sphere "
+                         "(id type diameter density x y z), which carries the radii")
+    if len(rows) != header["atoms"]:
+        raise ValueError(f"{path}: header says {header['atoms']} atoms, Atoms section has {len(rows)} (truncated?)")
+    widths = {len(r) for r in rows}
+    if not widths or min(widths) < 7:
+        raise ValueError(f"{path}: Atoms rows have {min(widths) if widths else 0} columns; atom_style sphere "
+                         "needs 7 (id type diameter density x y z): a data file without radii")
+    try:
+        table = np.array([[float(v) for v in r[:7]] for r in rows])
+    except ValueError as err:
+        raise ValueError(f"{path}: unreadable number in the Atoms section: {err}") from err
+    return table[np.argsort(table[:, 0])]
+
+
 def read_lammps_data(path, material: Material | None = None, confining_pressure: float | None = None,
                      piston_type: int = 2) -> Column:
     """Read a LAMMPS data file (``atom_style sphere``) into a :class:`Column`,
@@ -128,47 +175,8 @@ def read_lammps_data(path, material: Material | None = None, confining_pressure:
         text = path.read_text().splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: cannot read LAMMPS data file: {err}") from err
-    header, sections, current = {}, {}, None
-    for raw in text[1:]:
-        line = raw.split("#")[0].strip()
-        words = line.split()
-        if not words:
-            continue
-        head = raw.strip().split("#")[0].strip()
-        if head in ("Atoms", "Velocities", "Masses") or head.startswith("Atoms"):
-            current = head.split()[0]
-            sections[current] = {"style": raw.split("#")[1].strip() if "#" in raw else "", "rows": []}
-            continue
-        if current is None:
-            if line.endswith("atoms"):
-                header["atoms"] = int(words[0])
-            for axis in "xyz":
-                if line.endswith(f"{axis}lo {axis}hi"):
-                    header[axis] = (float(words[0]), float(words[1]))
-        elif words[0].isalpha():
-            current = words[0]
-            sections[current] = {"style": "", "rows": []}
-        else:
-            sections[current]["rows"].append(words)
-    if "atoms" not in header or "Atoms" not in sections:
-        raise ValueError(f"{path}: not a LAMMPS data file (no atom count or no Atoms section)")
-    style = sections["Atoms"]["style"]
-    rows = sections["Atoms"]["rows"]
-    if style and style != "sphere":
-        raise ValueError(f"{path}: Atoms section is atom_style {style!r}; jaxwave needs atom_style sphere "
-                         "(id type diameter density x y z), which carries the radii")
-    if len(rows) != header["atoms"]:
-        raise ValueError(f"{path}: header says {header['atoms']} atoms, Atoms section has {len(rows)} (truncated?)")
-    widths = {len(r) for r in rows}
-    if not widths or min(widths) < 7:
-        raise ValueError(f"{path}: Atoms rows have {min(widths) if widths else 0} columns; atom_style sphere "
-                         "needs 7 (id type diameter density x y z): a data file without radii")
-    try:
-        table = np.array([[float(v) for v in r[:7]] for r in rows])
-    except ValueError as err:
-        raise ValueError(f"{path}: unreadable number in the Atoms section: {err}") from err
-    order = np.argsort(table[:, 0])
-    table = table[order]
+    header, sections = _lammps_sections(text)
+    table = _atoms_table(path, header, sections)
     if "x" not in header or "z" not in header:
         raise ValueError(f"{path}: box bounds xlo xhi / zlo zhi missing")
     width = header["x"][1] - header["x"][0]

@@ -190,6 +190,19 @@ class PulseResult:
                 "wall_seconds": self.wall_seconds, "particle_steps_per_second": self.particle_steps_per_second}
 
 
+def check_pulse_on_column(column, spec, material, summarised: bool = False):
+    """Check what a pulse ``spec`` needs of ``column`` and ``material``
+    (``summarised``: its ``PulseResult.summary()`` is reported, so the
+    default speed bins must exist); warn where bins are thinner than a grain."""
+    checks.material_or_none(material)
+    if summarised:
+        (lo, hi), (a, b) = WINDOW, SPEED_BINS
+        checks.n_bins_for_window(spec.n_bins, max(hi, a, b), f"the summary's wave speed is measured between bins {a} "
+                          f"and {b} and its induced pressure over bins {lo}..{hi}")
+    grains = column.group == 0
+    checks.bin_resolution(spec.n_bins, column.bed_height, 2 * float(np.mean(column.radius[grains])))
+
+
 def drive_speed(kind: str, amplitude: float, period: float = PERIOD) -> float:
     """m/s: the drive's top speed (the piston's, or the S layer's)."""
     return amplitude if kind == "compression" else 2 * np.pi * amplitude / period
@@ -263,7 +276,7 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     if not columns:
         raise ValueError("an ensemble must hold at least one column")
     for column in columns:
-        checks.pulse_on_column(column, spec, material)
+        check_pulse_on_column(column, spec, material)
         check_precision(column, spec.precision, material)
     if batched is None:
         batched = jax.default_backend() != "cpu"
@@ -311,7 +324,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
     spec = pulse_spec(spec, kind=kind, **settings)
     specs = [spec.replace(amplitude=checks.number("amplitude", a, "m, or m/s for a compression"))
              for a in np.atleast_1d(amplitudes)]
-    checks.pulse_on_column(column, spec, material)
+    check_pulse_on_column(column, spec, material)
     check_precision(column, spec.precision, material)
     material = column.material if material is None else material
     options = _run_options(spec, max(s.amplitude for s in specs), _bin_spec(column, spec), progress)

@@ -12,9 +12,12 @@ all three.
 from __future__ import annotations
 
 import dataclasses
+import numbers
+
+import numpy as np
 
 from . import checks
-from .drive import PERIOD, pulse_scene
+from .drive import KINDS, PERIOD, pulse_scene, validate_drive
 from .observe import BINNINGS
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
@@ -57,7 +60,7 @@ class PulseSpec:
     subtract_control: bool = False
 
     def __post_init__(self):
-        checks.pulse_spec_fields(self)
+        check_fields(self)
         checks.one_of("binning", self.binning, BINNINGS)
 
     @property
@@ -85,3 +88,24 @@ def pulse_spec(spec: PulseSpec | None = None, **settings) -> PulseSpec:
         if settings.get(name, 0) is None:
             del settings[name]
     return dataclasses.replace(PulseSpec() if spec is None else spec, **settings)
+
+
+def check_fields(spec):
+    """Check every field of a :class:`~jaxwave.pulse_spec.PulseSpec`
+    (types, ranges, at least one record)."""
+    checks.one_of("kind", spec.kind, KINDS)
+    checks.number("amplitude", spec.amplitude, "m, or m/s for a compression")
+    period, dt = checks.positive("period", spec.period, "s"), checks.positive("dt", spec.dt, "s")
+    duration = checks.positive("duration", spec.duration, "s")
+    record_every = checks.positive_int("record_every", spec.record_every)
+    checks.positive_int("n_bins", spec.n_bins)
+    checks.one_of("precision", spec.precision, checks.PRECISIONS)
+    if not isinstance(spec.n_periods, (numbers.Integral, np.integer)) or isinstance(spec.n_periods, bool):
+        raise ValueError(f"n_periods must be a positive integer, got {spec.n_periods!r}")
+    for name in ("shear_depth", "skin"):
+        if getattr(spec, name) is not None:
+            checks.positive(name, getattr(spec, name), "m")
+    validate_drive(spec.kind, float(spec.amplitude), period, dt, spec.n_periods)
+    if spec.n_steps == 0:
+        raise ValueError(f"duration must hold at least one record (record_every x dt = {record_every * dt:.3g} s), "
+                         f"got {duration:.3g} s")

@@ -29,8 +29,8 @@ from tqdm.auto import tqdm
 from . import checks
 from .column import Column
 from .ensemble import ensemble_rows
-from .pulse import pulses
-from .pulse_spec import PulseSpec
+from .pulse import check_pulse_on_column, pulses
+from .pulse_spec import PulseSpec, pulse_spec
 
 RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit",
            "induced_pressure", "induced_pressure_piston", "stable_pressure", "n_particles", "n_steps", "seconds",
@@ -153,6 +153,16 @@ def as_structured(rows: list[dict]) -> np.ndarray:
     return np.array([tuple(cell(r, k) for k, _ in fields) for r in rows], dtype=fields)
 
 
+def check_sweep_pulses(column, kinds, amplitudes, options: dict):
+    """Check every pulse of a sweep on ``column`` (``options``: PulseSpec
+    fields and ``material``) before the first runs."""
+    settings = {k: v for k, v in options.items() if k != "material"}
+    specs = [pulse_spec(kind=kind, amplitude=checks.number("amplitude", a, "m, or m/s for a compression"), **settings)
+             for kind in kinds for a in amplitudes]
+    for spec in specs[:1]:
+        check_pulse_on_column(column, spec, options.get("material"), summarised=True)
+
+
 def named_columns(columns, ensemble: bool | int = False) -> list[tuple[str, int, Column]]:
     """(table name, member, Column) of each entry of ``columns``: a shipped
     name, a file path or a Column (member 0), or a list of those (an ensemble
@@ -222,7 +232,7 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         raise ValueError(f"unknown pulse option {unknown[0]!r}; valid: {', '.join(allowed)}")
     named = named_columns(columns, ensemble)
     for _, _, column in named:
-        checks.sweep_pulses(column, kinds, amplitudes, pulse_options)
+        check_sweep_pulses(column, kinds, amplitudes, pulse_options)
     amplitudes = [float(a) for a in amplitudes]
     if batch_size is None:
         batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH

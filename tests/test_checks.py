@@ -8,6 +8,7 @@ import pytest
 import jaxwave as jw
 from jaxwave import checks
 from jaxwave.io import read_column
+from jaxwave.sweep import check_sweep_pulses
 
 from conftest import unmeasured_column
 
@@ -50,10 +51,10 @@ def test_too_few_bins_for_the_default_speed_bins_say_why(chains, no_runs, tmp_pa
 def test_bins_thinner_than_a_grain_warn(chains):
     with pytest.warns(checks.ResolutionWarning, match=r"n_bins=1000 makes bins .* thinner than 1 mean grain "
                                                        r"diameter .*use n_bins <= \d+"):
-        checks.sweep_pulses(chains, ["P"], [1e-5], dict(n_bins=1000))
+        check_sweep_pulses(chains, ["P"], [1e-5], dict(n_bins=1000))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        checks.sweep_pulses(chains, ["P"], [1e-5], dict(n_bins=25))
+        check_sweep_pulses(chains, ["P"], [1e-5], dict(n_bins=25))
 
 
 @pytest.mark.parametrize("value", ["2.1e10", True, [2.1e10], 2.1e10 + 1j, np.array(["2.1e10"])])
