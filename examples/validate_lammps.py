@@ -1,4 +1,4 @@
-"""Cross-check a P pulse against LAMMPS (docs/design.md §7).
+"""Cross-check a P pulse against LAMMPS (docs/design.md §8).
 
 Runs the same column and the same P pulse in LAMMPS (``pair_style granular``
 ``hertz/material``, frictionless or Mindlin, undamped or ``damping

@@ -280,3 +280,18 @@ def chain_sound_speed(pressure: float, radius: float = 0.01, material: Material 
     delta = _hertz_overlap(force, radius / 2, float(effective_modulus(material)))
     mass = float(material.density) * 4 / 3 * np.pi * radius**3
     return (2 * radius - delta) * np.sqrt(1.5 * force / delta / mass)
+
+
+def top_of(column: Column, depth: float) -> Column:
+    """The top ``depth`` m of ``column`` (its grains and the piston), lowered
+    onto the wall: a short column for quick studies. Its bottom grains were
+    resting on grains below, not on the wall, so it is not at rest at its
+    bottom (the top bins, where pulses are measured, are as in ``column``)."""
+    if not depth > 0:
+        raise ValueError(f"depth must be > 0 m, got {depth}")
+    keep = (column.group == 1) | (column.position[:, 1] > column.bed_height - depth)
+    grains = keep & (column.group == 0)
+    shift = (column.position[grains, 1] - column.radius[grains]).min()
+    return dataclasses.replace(column, position=column.position[keep] - np.array([0.0, shift, 0.0]),
+                               radius=column.radius[keep], group=column.group[keep],
+                               bed_height=float(column.bed_height - shift))

@@ -129,7 +129,7 @@ def body_masses(layout: Layout, m):
 
 def member_inverse_mass(layout: Layout, m):
     """(M,) 1/kg: 1 / the mass each member brings to the m_eff of its damped
-    contacts (``Kinematic.dashpot_mass``, DESIGN.md §8): its body's for a
+    contacts (``Kinematic.dashpot_mass``, docs/design.md §9): its body's for a
     Slab (LAMMPS fix rigid), its own for a Kinematic body (LAMMPS fix move),
     none (0) for a Kinematic body with ``dashpot_mass="infinite"``."""
     member_body = jnp.asarray(layout.body_of_member)

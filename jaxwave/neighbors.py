@@ -15,6 +15,7 @@ which one a list is on.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -133,9 +134,22 @@ def allocate_grain_rows(fns, position, radius, skin: float, displacement, width:
     the current rows with ``multiplier``)."""
     neighbors = _canonical(fns, fns.allocate(position, extra_capacity=extra))
     if width is None:
-        probe, _ = _compact(neighbors, position, radius, skin, displacement, neighbors.idx.shape[1])
-        width = int(np.ceil(max(int(jnp.max(jnp.sum(probe < position.shape[0], 1))), 1) * multiplier)) + extra
+        widest = _widest_row(neighbors, position, radius, skin, displacement)
+        width = int(np.ceil(max(int(widest), 1) * multiplier)) + extra
     width = max(1, min(int(width), neighbors.idx.shape[1]))
+    return _compacted_rows(neighbors, position, radius, skin, displacement, width)
+
+
+@functools.partial(jax.jit, static_argnames=("displacement",))
+def _widest_row(neighbors, position, radius, skin, displacement):
+    """() the most near partners of any grain (jitted: run on the host at allocation)."""
+    probe, _ = _compact(neighbors, position, radius, skin, displacement, neighbors.idx.shape[1])
+    return jnp.max(jnp.sum(probe < position.shape[0], 1))
+
+
+@functools.partial(jax.jit, static_argnames=("displacement", "width"))
+def _compacted_rows(neighbors, position, radius, skin, displacement, width: int) -> "GrainRows":
+    """The rows of ``width`` near partners from a jax-md list (jitted, as :func:`_widest_row`)."""
     idx, overflow = _compact(neighbors, position, radius, skin, displacement, width)
     return _rows(idx, neighbors, overflow)
 

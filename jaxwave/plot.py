@@ -68,21 +68,28 @@ def plot_envelopes(results, path: Path) -> Path:
     return path
 
 
+def _error(row, key) -> float:
+    """A row's standard error of ``key`` (``<key>_error``, an ensemble's), 0 where it has none."""
+    value = row.get(f"{key}_error")
+    return float(value) if value is not None and np.isfinite(value) else 0.0
+
+
 def _series(rows, kind, key):
-    """{amplitude: (confining pressures, values)} for one kind."""
+    """{amplitude: (confining pressures, values, standard errors)} for one kind."""
     out = {}
     for r in rows:
         if r["kind"] == kind:
-            out.setdefault(r["amplitude"], []).append((r["confining_pressure"], r[key]))
+            out.setdefault(r["amplitude"], []).append((r["confining_pressure"], r[key], _error(r, key)))
     return {a: tuple(np.array(v) for v in zip(*sorted(pts))) for a, pts in sorted(out.items())}
 
 
 def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_fit") -> Path:
     """Paper Figs. 4 (P) and 5 (S): wave speed against confining pressure, one
-    series per amplitude."""
+    series per amplitude; error bars where the rows carry ``<key>_error``
+    (ensemble tables: the standard error of the mean over packings)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    for amplitude, (p, v) in _series(rows, kind, key).items():
-        ax.plot(p, v, "o-", label=f"A = {amplitude * 1e3:g} mm")
+    for amplitude, (p, v, err) in _series(rows, kind, key).items():
+        ax.errorbar(p, v, yerr=err if err.any() else None, fmt="o-", capsize=3, label=f"A = {amplitude * 1e3:g} mm")
     ax.set_xscale("log")
     ax.set_xlabel("confining pressure $P_c$ (Pa)")
     ax.set_ylabel(f"{kind}-wave speed (m/s)")
@@ -96,15 +103,20 @@ def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_
 
 def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fit") -> Path:
     """Paper Fig. 7: log-log wave speed against stable pressure, P and S, with
-    the fitted power laws ``fits`` {kind: PowerLawFit}."""
+    the fitted power laws ``fits`` {kind: PowerLawFit}; error bars (both
+    axes) where the rows carry ``<key>_error`` and ``stable_pressure_error``."""
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     markers = {"P": "o", "S": "s"}
     for kind, colour in (("P", "C3"), ("S", "C0")):
-        pts = np.array([(r["stable_pressure"], r[key]) for r in rows if r["kind"] == kind
-                        and np.isfinite(r["stable_pressure"]) and np.isfinite(r[key])])
+        pts = np.array([(r["stable_pressure"], r[key], _error(r, "stable_pressure"), _error(r, key)) for r in rows
+                        if r["kind"] == kind and np.isfinite(r["stable_pressure"]) and np.isfinite(r[key])])
         if not len(pts):
             continue
-        ax.loglog(pts[:, 0], pts[:, 1], markers[kind], color=colour, mfc="none", label=f"{kind} pulses")
+        ax.errorbar(pts[:, 0], pts[:, 1], xerr=pts[:, 2] if pts[:, 2].any() else None,
+                    yerr=pts[:, 3] if pts[:, 3].any() else None, fmt=markers[kind], color=colour, mfc="none",
+                    capsize=2, label=f"{kind} pulses")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
         if kind in fits:
             f = fits[kind]
             p = np.geomspace(pts[:, 0].min(), pts[:, 0].max(), 50)

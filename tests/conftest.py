@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.column import chain_column
+from jaxwave.column import chain_column, top_of
 from jaxwave.integrate import clear_caches
 
 LL = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
@@ -26,15 +26,9 @@ def jittered_lattice(shape=(5, 8, 5), spacing=0.024, radius_range=(0.0115, 0.012
 
 
 def top_of_seed(depth=0.25):
-    """The top ``depth`` m of seed-1000Pa (grains and piston), lowered onto
-    the wall: about 420 grains, not at rest at its bottom (which does not
-    matter for derivatives of the simulator)."""
-    c = jw.load_column("seed-1000Pa")
-    keep = (c.group == 1) | (c.position[:, 1] > c.bed_height - depth)
-    grains = keep & (c.group == 0)
-    shift = (c.position[grains, 1] - c.radius[grains]).min()
-    return dataclasses.replace(c, position=c.position[keep] - np.array([0.0, shift, 0.0]),
-                               radius=c.radius[keep], group=c.group[keep], bed_height=float(c.bed_height - shift))
+    """The top ``depth`` m of seed-1000Pa lowered onto the wall (about 420
+    grains; :func:`jaxwave.column.top_of`)."""
+    return top_of(jw.load_column("seed-1000Pa"), depth)
 
 
 @pytest.fixture(scope="module", autouse=True)

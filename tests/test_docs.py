@@ -2,7 +2,8 @@
 
 Each document's ``python`` blocks run in order in one namespace, with
 ``jaxwave.load_column`` returning the small Hertz-chain column (549
-particles) whatever it is asked for: the examples read as a user would
+particles) whatever it is asked for (and ``jaxwave.load_ensemble`` two
+such columns): the examples read as a user would
 write them on a shipped column. Running them compiles a dozen programs
 (pulses, gradients, an inversion), so those two tests are slow ones; the
 default suite checks that every block compiles.
@@ -14,6 +15,7 @@ from pathlib import Path
 import pytest
 
 import jaxwave
+from jaxwave.column import chain_column
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
@@ -26,6 +28,9 @@ def python_blocks(path):
 def run_blocks(path, column, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(jaxwave, "load_column", lambda name: column)
+    # an ensemble of two: the chains at P_c and at 1.2 P_c (one structure, different contacts)
+    members = [column, chain_column(1.2 * column.confining_pressure, n_layers=60)]
+    monkeypatch.setattr(jaxwave, "load_ensemble", lambda name, size=None: members[:size])
     namespace = {}
     for i, block in enumerate(python_blocks(path)):
         exec(compile(block, f"{path.name} block {i + 1}", "exec"), namespace)
@@ -52,3 +57,5 @@ def test_guide_examples_run(chains, monkeypatch, tmp_path):
     namespace = run_blocks(ROOT / "docs" / "guide.md", chains, monkeypatch, tmp_path)
     assert (tmp_path / "sweep.csv").exists() and (tmp_path / "column.dump").exists()
     assert namespace["found"].values["youngs_modulus"] == pytest.approx(namespace["truth"].youngs_modulus, rel=1e-2)
+    assert namespace["ens"].n_members == 2 and namespace["means"][0]["n_members"] == 2
+    assert namespace["fitted"].std["youngs_modulus"] > 0

@@ -1,0 +1,73 @@
+"""How many packings make the gradient follow the trend.
+
+For the first M members of a shipped ensemble (the top ``--depth`` m of
+each, lowered onto the wall, or the whole column), the elasticity
+d ln v / d ln E of the fitted speed of one P pulse, exactly (``jax.grad`` of
+the ensemble mean, :func:`jaxwave.differentiable.wave_speed_fn`) and by a
+central difference of step ``--step`` (1e-2: the large step that sees the
+trend, not the wiggles), for M = 1 ... all; and for each member alone.
+
+    python examples/ensemble_gradient.py [--ensemble seed-1000Pa] [--depth 0.25] [--amplitude 1e-3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import jax
+import numpy as np
+
+import jaxwave as jw
+from jaxwave.column import top_of
+from jaxwave.differentiable import wave_speed_fn
+
+
+def elasticities(f, material, step: float) -> tuple[float, float]:
+    """(exact, central-difference) d ln f / d ln E at ``material``."""
+    e = material.youngs_modulus
+    value = float(f(material))
+    exact = float(jax.grad(f)(material).youngs_modulus) * e / value
+    up = float(f(dataclasses.replace(material, youngs_modulus=e * (1 + step))))
+    down = float(f(dataclasses.replace(material, youngs_modulus=e * (1 - step))))
+    return exact, (up - down) / (2 * step * value)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ensemble", default="seed-1000Pa")
+    parser.add_argument("--depth", type=float, default=0.25, help="m of each column kept (0: all)")
+    parser.add_argument("--amplitude", type=float, default=1e-3, help="m")
+    parser.add_argument("--duration", type=float, default=6e-4, help="s")
+    parser.add_argument("--n-bins", type=int, default=10)
+    parser.add_argument("--step", type=float, default=1e-2)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    start = time.perf_counter()
+    members = [top_of(c, args.depth or None) for c in jw.load_ensemble(args.ensemble)]
+    material = members[0].material
+    options = dict(duration=args.duration, n_bins=args.n_bins, bins="fit")
+    speeds = [wave_speed_fn(m, "P", args.amplitude, **options) for m in members]
+    rows = []
+    print(f"{args.ensemble}, top {args.depth} m, {args.amplitude * 1e3:g} mm P, d ln v / d ln E "
+          f"(central difference at h = {args.step:g}):")
+    print(f"{'members':>8} {'exact':>8} {'difference':>11} {'exact/diff - 1':>15}")
+    for label, group in ([(f"#{k}", [k]) for k in range(len(members))]
+                         + [(f"0..{m - 1}", list(range(m))) for m in range(2, len(members) + 1)]):
+        def mean(material, group=group):
+            return sum(speeds[k](material) for k in group) / len(group)
+        exact, difference = elasticities(mean, material, args.step)
+        rows.append(dict(members=label, n=len(group), exact=exact, difference=difference,
+                         mismatch=exact / difference - 1))
+        print(f"{label:>8} {exact:8.4f} {difference:11.4f} {exact / difference - 1:15.3f}")
+    seconds = time.perf_counter() - start
+    print(f"{seconds:.0f} s")
+    if args.json:
+        with open(args.json, "w") as out:
+            json.dump(dict(vars(args), rows=rows, seconds=seconds), out, indent=2)
+
+
+if __name__ == "__main__":
+    main()
