@@ -35,10 +35,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import jaxwave as jw  # noqa: E402
 from jaxwave.differentiable import wave_speed_fn  # noqa: E402
-from jaxwave.io import write_lammps_data  # noqa: E402
 from jaxwave.pulse import pulses  # noqa: E402
 from jaxwave.wavespeed import arrival_times, speed_fit  # noqa: E402
-from validate_lammps import load_lammps, read_ave_chunk  # noqa: E402
+from validate_lammps import run_pulse_deck  # noqa: E402
 
 AMPLITUDE, PERIOD, DT, RECORD_EVERY, N_BINS = 1e-3, 42e-6, 1e-6, 4, 25
 DAMPING = 3e6          # viscoelastic eta_n / (a m_eff), 1/(m s)
@@ -66,41 +65,9 @@ def _contact_commands(material: jw.Material, style: str) -> tuple[str, str]:
 
 def lammps_pulse(column, material: jw.Material, duration: float, style: str = "granular"):
     """((times, bin KE), wall seconds) of the damped P pulse in LAMMPS."""
-    work = Path(tempfile.mkdtemp(prefix="jaxwave-bench-"))
-    data = write_lammps_data(column, work / "column.data")
     pair, wall = _contact_commands(material, style)
-    height, n_steps = float(column.bed_height), int(round(duration / DT / RECORD_EVERY)) * RECORD_EVERY
-    lmp = load_lammps()(cmdargs=["-log", str(work / "log.lammps"), "-screen", "none"])
-    lmp.commands_string(f"""
-units si
-atom_style sphere
-atom_modify map array
-boundary p f p
-comm_modify vel yes
-read_data {data}
-group bed type 1
-group piston type 2
-{pair}
-neighbor {float(0.2 * column.radius[column.group == 0].max())!r} bin
-neigh_modify delay 0 every 1 check yes exclude type 2 2
-timestep {DT!r}
-fix wall bed wall/gran {wall} yplane 0.0 NULL
-fix integrate bed nve/sphere
-variable dy equal "(time*{1 / PERIOD!r} < 1) * (-{AMPLITUDE!r}*sin(2*PI*time/{PERIOD!r}))"
-variable vy equal "(time*{1 / PERIOD!r} < 1) * (-{AMPLITUDE!r}*2*PI/{PERIOD!r}*cos(2*PI*time/{PERIOD!r}))"
-variable zero equal 0.0
-fix drive piston move variable v_zero v_dy v_zero v_zero v_vy v_zero
-compute bins bed chunk/atom bin/1d y 0.0 {height / N_BINS!r} bound y 0.0 {height!r} discard no units box
-compute ke bed ke/atom
-compute rke bed erotate/sphere/atom
-fix perbin bed ave/chunk {RECORD_EVERY} 1 {RECORD_EVERY} bins c_ke c_rke norm none file {work / 'bins.txt'}
-thermo 1000
-""")
-    start = time.perf_counter()
-    lmp.command(f"run {n_steps}")
-    seconds = time.perf_counter() - start
-    lmp.close()
-    return read_ave_chunk(work / "bins.txt", N_BINS, DT), seconds
+    return run_pulse_deck(column, pair, wall, AMPLITUDE, PERIOD, duration, DT, RECORD_EVERY, N_BINS,
+                          Path(tempfile.mkdtemp(prefix="jaxwave-bench-")))
 
 
 def jaxwave_pulse(column, material, duration):

@@ -18,7 +18,6 @@ import json
 import time
 
 import jax
-import numpy as np
 
 import jaxwave as jw
 from jaxwave.column import top_of

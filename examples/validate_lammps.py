@@ -53,20 +53,30 @@ def lammps_pulse(column, amplitude, period, duration, dt=1e-6, record_every=4, n
                  damping=0.0, threads=1, workdir=None):
     """Per-bin translational (+ rotational) KE (T, n_bins) J and times (T,) s
     of a LAMMPS P pulse, with the wall seconds of the run."""
-    lammps = load_lammps()
     work = Path(workdir or tempfile.mkdtemp(prefix="jaxwave-lammps-"))
-    data = write_lammps_data(column, work / "column.data")
     m = column.material
     e, nu = float(m.youngs_modulus), float(m.poisson_ratio)
-    amplitude, period = float(amplitude), float(period)
     tangential = (f"tangential mindlin NULL 1.0 {friction}" if friction > 0
                   else "tangential linear_nohistory 0.0 0.0")
+    model = f"hertz/material {e!r} {float(damping)!r} {nu!r} {tangential} damping viscoelastic"
+    (times, energy), seconds = run_pulse_deck(column, f"pair_style granular\npair_coeff * * {model}",
+                                              f"granular {model}", float(amplitude), float(period), duration, dt,
+                                              record_every, n_bins, work, threads)
+    return (times, energy), seconds, work
+
+
+def run_pulse_deck(column, pair: str, wall: str, amplitude: float, period: float, duration: float, dt: float,
+                   record_every: int, n_bins: int, work: Path, threads: int = 1):
+    """Run the P pulse in LAMMPS on ``column`` (written to ``work``) with the
+    pair commands ``pair`` and the wall model ``wall``: ((times, bin KE), wall
+    seconds of the run)."""
+    data = write_lammps_data(column, work / "column.data")
     height = float(column.bed_height)
     n_steps = int(round(duration / dt / record_every)) * record_every
     args = ["-log", str(work / "log.lammps"), "-screen", "none"]
     if threads > 1:
         args += ["-sf", "omp", "-pk", "omp", str(threads)]
-    lmp = lammps(cmdargs=args)
+    lmp = load_lammps()(cmdargs=args)
     lmp.commands_string(f"""
 units si
 atom_style sphere
@@ -76,12 +86,11 @@ comm_modify vel yes
 read_data {data}
 group bed type 1
 group piston type 2
-pair_style granular
-pair_coeff * * hertz/material {e!r} {float(damping)!r} {nu!r} {tangential} damping viscoelastic
+{pair}
 neighbor {float(0.2 * column.radius[column.group == 0].max())!r} bin
 neigh_modify delay 0 every 1 check yes exclude type 2 2
 timestep {dt!r}
-fix wall bed wall/gran granular hertz/material {e!r} {float(damping)!r} {nu!r} {tangential} damping viscoelastic yplane 0.0 NULL
+fix wall bed wall/gran {wall} yplane 0.0 NULL
 fix integrate bed nve/sphere
 variable dy equal "(time*{1 / period!r} < 1) * (-{amplitude!r}*sin(2*PI*time/{period!r}))"
 variable vy equal "(time*{1 / period!r} < 1) * (-{amplitude!r}*2*PI/{period!r}*cos(2*PI*time/{period!r}))"
@@ -97,7 +106,7 @@ thermo 1000
     lmp.command(f"run {n_steps}")
     seconds = time.perf_counter() - start
     lmp.close()
-    return read_ave_chunk(work / "bins.txt", n_bins, dt), seconds, work
+    return read_ave_chunk(work / "bins.txt", n_bins, dt), seconds
 
 
 def read_ave_chunk(path, n_bins, dt):

@@ -31,7 +31,7 @@ import numpy as np
 
 from .contact import hertz_force
 from .material import Material, effective_modulus
-from .scene import Scene, Slab, near_pairs
+from .scene import near_pairs
 
 WIDTH = 0.15            # m, the paper's cross-section
 HEIGHT = 1.82           # m, the paper's packed bed

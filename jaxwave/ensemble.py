@@ -10,6 +10,7 @@ reach the bins has none). With n < 2 finite values the standard error is NaN.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -55,8 +56,13 @@ class EnsemblePulse:
         """(M,) the members' ``quantity`` (a ``QUANTITIES`` name; NaN where a member has none)."""
         if quantity not in QUANTITIES:
             raise ValueError(f"quantity must be one of {', '.join(QUANTITIES)}, got {quantity!r}")
-        return np.asarray([np.nan if v is None else v for v in (m.summary()[quantity] for m in self.members)],
+        return np.asarray([np.nan if v is None else v for v in (s[quantity] for s in self.member_summaries)],
                           float)
+
+    @functools.cached_property
+    def member_summaries(self) -> tuple:
+        """Each member's :meth:`jaxwave.PulseResult.summary` (computed once: the results are immutable)."""
+        return tuple(member.summary() for member in self.members)
 
     def mean(self, quantity: str) -> float:
         return mean_and_error(self.values(quantity))[0]
@@ -72,7 +78,7 @@ class EnsemblePulse:
             mean, error, n = mean_and_error(self.values(quantity))
             out.update({quantity: _number(mean), f"{quantity}_error": _number(error), f"{quantity}_n": n,
                         f"{quantity}_members": [_number(v) for v in self.values(quantity)]})
-        out["members"] = [member.summary() for member in self.members]
+        out["members"] = list(self.member_summaries)
         return out
 
 

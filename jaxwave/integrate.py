@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Callable
 
 import jax
@@ -31,7 +32,7 @@ from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, p
 from .loads import ContactInputs, contact_forces_fn, force_fn
 from .material import Material
 from .neighbors import GrainRows, clear_cell_list_fns
-from .rows import RowSpec, allocate_bodies, allocate_grains, row_spec
+from .rows import RowSpec, allocate_bodies, allocate_grains, bound, row_spec
 from .scene import Scene
 from .verlet import State, verlet
 
@@ -74,6 +75,7 @@ class Engine:
 
 
 _ENGINES: dict = {}
+HEIGHT_STEP = 0.01     # m: an engine's domain top is the scene's rounded up to this
 
 
 def clear_caches():
@@ -93,16 +95,19 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
                 subtract_control: bool = False) -> Engine:
     """The engine of ``scene``'s structure (see module docstring), cached:
     scenes that differ only in positions, velocities and radii (same N,
-    groups, boundaries, largest radius) share one compiled engine.
+    groups, boundaries, largest radius to 3 digits, domain top to
+    ``HEIGHT_STEP``, both rounded up) share one compiled engine.
     ``binning``, ``subtract_control``: see :class:`jaxwave.observe.BinSpec`
     (a control-subtracting engine runs only batched)."""
+    scene = dataclasses.replace(scene, height=math.ceil(scene.height / HEIGHT_STEP - 1e-9) * HEIGHT_STEP)
     rigid = scene.rigid_member
     r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
     lo = min(0.0, float(scene.position[:, 1].min()))
     span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
     key = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
            float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
-           scene.lateral_bounds, float(r_grains.max()), float(scene.radius[rigid].max()) if rigid.any() else 0.0,
+           scene.lateral_bounds, bound(float(r_grains.max())), bound(float(scene.radius[rigid].max())) if rigid.any()
+           else 0.0,
            material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
            capacity_multiplier, binning, subtract_control)
     if key not in _ENGINES:

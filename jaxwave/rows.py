@@ -10,6 +10,8 @@ overflows them the driver grows them (:func:`grow`) and re-runs the chunk.
 
 from __future__ import annotations
 
+import math
+
 import dataclasses
 from typing import Callable
 
@@ -44,15 +46,24 @@ class RowSpec:
     rebuild_bodies_batch: Callable
 
 
+def bound(value: float) -> float:
+    """``value`` (> 0) rounded up to 3 significant digits: the radii an engine
+    is built for, so that packings with nearly the same largest grain share
+    one compiled engine (a slightly longer reach than each needs)."""
+    step = 10.0 ** (math.floor(math.log10(value)) - 2)
+    return math.ceil(value / step - 1e-9) * step
+
+
 def row_spec(layout: Layout, scene: Scene, skin: float | None, capacity_multiplier: float) -> RowSpec:
     """Rows for ``scene``: grains within 2 r_max + skin (default skin 0.2
-    r_max), rigid-body members within their radius + r_max + skin."""
+    r_max), rigid-body members within their radius + r_max + skin; r_max and
+    the members' radius are :func:`bound` of the scene's largest."""
     n = layout.n_grains
     radius = scene.radius[layout.order]
-    r_max = float(radius[:n].max()) if n else float(radius.max())
+    r_max = bound(float(radius[:n].max()) if n else float(radius.max()))
     skin = 0.1 * 2 * r_max if skin is None else float(skin)
     cutoff = 2 * r_max + skin
-    body_reach = (float(radius[n:].max()) + r_max + skin) if layout.n_bodies else 0.0
+    body_reach = (bound(float(radius[n:].max())) + r_max + skin) if layout.n_bodies else 0.0
     displacement, _ = column_space(scene.lateral_width)
     lo = min(0.0, float(scene.position[:, 1].min()))
     if scene.lateral_width is None:

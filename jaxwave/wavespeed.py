@@ -24,6 +24,8 @@ between records; a bin that never crosses it is not reached.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -42,12 +44,14 @@ def reached(energy, threshold: float = THRESHOLD):
     return (peak > threshold * jnp.max(peak[:-1])) & ~last
 
 
+@functools.partial(jax.jit, static_argnames=("method",))
 def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHOLD, sharpness: float = SHARPNESS,
                   level=None):
     """(n_bins,) arrival time of each bin, s (NaN where not reached).
 
     ``time`` (T,) s; ``energy`` (T, n_bins) total kinetic energy per bin, J;
     ``level`` (n_bins,) J: the crossing level of ``method="front"``.
+    Jitted (one compiled program per shape and method, on the host as in a trace).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")

@@ -1,7 +1,5 @@
 """Shared scenes and columns for the tests (small, deterministic, built in numpy)."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 

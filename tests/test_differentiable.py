@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
+from jaxwave.column import chain_column
 from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
 from jaxwave.integrate import allocate_neighbors
 
@@ -48,11 +49,15 @@ def test_gradient_matches_finite_differences_frictionless(column, frictionless):
         assert central_difference(forward, material, name, 1e-4) == pytest.approx(exact, rel=1e-4), name
 
 
-def test_only_e_over_rho_matters(column, frictionless):
+def test_only_e_over_rho_matters():
     # Scaling E and rho together scales every force and mass alike: the
     # motion is unchanged, so d ln v / d ln E = -d ln v / d ln rho exactly.
-    _, _, grad = frictionless
+    # (A short chain column keeps the reverse-mode program small.)
+    column = chain_column(1000.0, n_layers=24)
+    f = wave_speed_fn(column, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
     m = column.material
+    grad = jax.jit(jax.grad(f))(m)
+    assert float(grad.youngs_modulus) > 0
     assert float(grad.youngs_modulus) * m.youngs_modulus == pytest.approx(-float(grad.density) * m.density,
                                                                           rel=1e-9)
 

@@ -25,7 +25,7 @@ def test_small_long_pulse_travels_at_the_chain_sound_speed(chains):
 
 
 def test_arrivals_increase_away_from_the_piston_and_soft_agrees(chains):
-    res = jw.pulse(chains, "P", amplitude=1e-5, duration=2e-3, n_bins=20)
+    res = jw.pulse(chains, "P", amplitude=1e-5, duration=2e-3)     # the CLI test's engine (25 bins)
     peak, soft = res.arrival_times("peak"), res.arrival_times("soft")
     reached = ~np.isnan(peak)
     assert reached.sum() >= 6 and reached[-1]
