@@ -56,3 +56,21 @@ def test_negative_numbers_parse_as_values():
         "pulse", "c", "--amplitude=-1e-3", "--dt", "1e-6"]
     assert _joined_negatives(["fit", "t.csv", "--shared", "--by", "kind"]) == ["fit", "t.csv", "--shared", "--by",
                                                                                   "kind"]
+
+
+def test_ensemble_options(capsys, no_runs, tmp_path):
+    err = error_of(["pulse", "nonsense", "--ensemble"], capsys)
+    assert err.startswith("jaxwave pulse: error: no shipped ensemble 'nonsense'; shipped: ") and "seed-1000Pa" in err
+    assert "must be an integer >= 1, got 0" in error_of(["sweep", "--ensemble", "0"], capsys)
+    # fit --speed-err: the fit of jaxwave.powerlaw weighted by the standard errors
+    import json
+    from jaxwave.powerlaw import fit_power_law
+    table = tmp_path / "ensemble.csv"
+    table.write_text("kind,stable_pressure,wave_speed_fit,wave_speed_fit_error\n"
+                     "P,100,100,1\nP,1000,150,1.5\nP,10000,300,30\nP,100000,338,3.4\n")
+    cli(["fit", str(table), "--speed-err", "wave_speed_fit_error", "--json", "-"])
+    fit = json.loads(capsys.readouterr().out)["fit"]
+    weighted = fit_power_law([100, 1e3, 1e4, 1e5], [100, 150, 300, 338], speed_err=[1, 1.5, 30, 3.4])
+    unweighted = fit_power_law([100, 1e3, 1e4, 1e5], [100, 150, 300, 338])
+    assert fit["b"] == pytest.approx(weighted.b, rel=1e-12) and abs(weighted.b - unweighted.b) > 0.01
+    assert fit["chi2_reduced"] == pytest.approx(weighted.chi2_reduced, rel=1e-12)
