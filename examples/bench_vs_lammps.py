@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,12 +31,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-import jaxwave as jw  # noqa: E402
-from jaxwave.differentiable import wave_speed_fn  # noqa: E402
-from jaxwave.pulse import pulses  # noqa: E402
-from jaxwave.wavespeed import arrival_times, speed_fit  # noqa: E402
-from validate_lammps import run_pulse_deck  # noqa: E402
+import jaxwave as jw
+from jaxwave.differentiable import wave_speed_fn
+from jaxwave.pulse import pulses
+from jaxwave.wavespeed import arrival_times, speed_fit
+from jaxwave.lammps import run_pulse_deck
 
 AMPLITUDE, PERIOD, DT, RECORD_EVERY, N_BINS = 1e-3, 42e-6, 1e-6, 4, 25
 DAMPING = 3e6          # viscoelastic eta_n / (a m_eff), 1/(m s)

@@ -85,10 +85,7 @@ def no_runs(monkeypatch):
 def lammps():
     """The ``lammps`` class of the PyPI module (skips the test without it)."""
     import importlib.util
-    import sys
-    from pathlib import Path
     if importlib.util.find_spec("lammps") is None:
         pytest.skip("lammps is not installed")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-    from validate_lammps import load_lammps
+    from jaxwave.lammps import load_lammps
     return load_lammps()
