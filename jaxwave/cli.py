@@ -1,4 +1,4 @@
-"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, compression, fit,
+"""The ``jaxwave`` command: demo, prepare, info, pulse, sweep, study, compression, fit,
 and the commands other packages register under the ``jaxwave.commands`` entry
 point group (``inverse`` adds ``invert``): each entry point is a function
 ``add(subparsers)`` that adds its parser and sets ``handler=`` on it."""
@@ -300,6 +300,32 @@ def _add_sweep(sub):
     swp.set_defaults(handler=_sweep)
 
 
+def _add_study(sub):
+    stu = sub.add_parser("study", help="the reference study's grid on ensembles, frictionless and with Mindlin "
+                                       "friction: tables, Figs. 4, 5, 7, fits and verdicts in OUT (resumable)")
+    stu.add_argument("--out", type=Path, required=True, help="output folder (rerun to resume)")
+    stu.add_argument("--pressures", type=_numbers, default="100,1000,10000,50000", help="P_c, Pa (shipped seeds)")
+    stu.add_argument("--amplitudes", type=_numbers, default="1e-5,5e-5,1e-4,5e-4,1e-3,2e-3,5e-3,1e-2",
+                     help="m, comma-separated")
+    stu.add_argument("--kinds", type=_choices("P", "S"), default="P,S")
+    stu.add_argument("--frictions", type=_choices("frictionless", "mindlin"), default="frictionless,mindlin")
+    stu.add_argument("--ensemble", type=positive(int), default=None, metavar="N",
+                     help="the first N packings of each pressure (default: all shipped)")
+    stu.add_argument("--duration", type=positive(float), default=16e-3, help="s")
+    stu.set_defaults(handler=_study)
+
+
+def _study(args):
+    from .study import study
+    results = study(args.out, pressures=args.pressures, amplitudes=args.amplitudes, kinds=args.kinds,
+                    frictions=args.frictions, ensemble=args.ensemble or True, duration=args.duration)
+    for label, result in results.items():
+        print(f"{label}:")
+        for i, claim in enumerate(result["claims"], start=1):
+            print(f"  {i}. {claim['claim']}: {claim['verdict'].upper()}\n     {claim['numbers']}")
+    print(f"wrote {args.out}/<setting>/(sweep.csv, ensemble.csv, fits.json, claims.json, figures) and claims.md")
+
+
 def _add_compression(sub):
     com = sub.add_parser("compression", help="constant-velocity compression fronts vs P_c (paper Fig. 2)")
     com.add_argument("--columns", default="seed-0.1Pa,seed-100Pa,seed-1000Pa,seed-10000Pa,seed-50000Pa",
@@ -325,7 +351,7 @@ def _add_fit(sub):
     fit.set_defaults(handler=_fit)
 
 
-COMMANDS = (_add_demo, _add_prepare, _add_info, _add_pulse, _add_sweep, _add_compression, _add_fit)
+COMMANDS = (_add_demo, _add_prepare, _add_info, _add_pulse, _add_sweep, _add_study, _add_compression, _add_fit)
 
 
 def build_parser():

@@ -4,12 +4,10 @@ the shipped seed columns: the constant-velocity compression validation
 the results tables, Figs. 3-7, the fitted power laws and a verdict on each
 of the paper's four claims.
 
-Speeds are measured where the pulses arrive: a fit over the bins below the
-top bins (bins 1-19; the paper's top bins 20-25 hold the driven grains and
-the S drive's near field) that the pulse reached, each bin's arrival the
-peak of its kinetic energy. A pulse that reached fewer than ``MIN_BINS`` of
-them has no speed, and a claim that rests on no measured pulse has no
-verdict.
+Speeds are measured where the pulses arrive
+(:attr:`jaxwave.PulseResult.speed_below_top`: a fit over the reached bins
+below the top bins 20-25, which hold the driven grains and the S drive's
+near field), and the claims are judged by :mod:`jaxwave.claims`.
 """
 
 from __future__ import annotations
@@ -24,7 +22,6 @@ from .column import LL_CHONDRITE
 from .material import Material, hertz_collision_time
 from .scene import Scene
 from .simulate import run
-from .wavespeed import arrival_times, speed_fit
 
 
 def contact_duration(time, gap):
@@ -58,86 +55,6 @@ DEMO_AMPLITUDES = (1e-3, 2e-3)                         # m
 DEMO_PRESSURES = (100, 1_000, 10_000)                  # Pa: shipped seed columns, a 100x range
 DEMO_DURATION = 5e-3                                   # s: the pulses reach bin ~12 below the top bins
 DEMO_COMPRESSIONS = ("seed-0.1Pa", "seed-1000Pa", "seed-50000Pa")
-TOP_BINS = 6            # bins 20-25 (the paper's "top bins")
-MIN_BINS = 3            # reached bins below the top bins that a measured speed needs
-FLAT_SLOPE = 0.05       # claim 1: |d ln v / d ln P_c| below this (Hertz alone gives 1/6)
-SAME_SPEED = 0.10       # claim 2: |v_S / v_P - 1| below this
-SAME_EXPONENT_P = 0.05  # claim 4: exponents differ if their two-sided p-value is below this
-
-
-def measured_where_arrived(res) -> dict:
-    """Speed (m/s) fitted over the bins below the top bins that the pulse
-    reached, their number, and the S -> P envelope measure: the median over
-    those bins of peak |v_y| / peak |v_x| (Fig. 6)."""
-    below = res.n_bins - TOP_BINS
-    arrivals = np.asarray(arrival_times(res.time, res.bin_kinetic_energy[:, :below]))
-    reached = np.isfinite(arrivals)
-    speed = float(speed_fit(arrivals, res.bed_height * below / res.n_bins)) if reached.sum() >= MIN_BINS else np.nan
-    envelope = res.bins.vmax[:, :below].max(0)
-    ratio = envelope[reached, 1] / np.maximum(envelope[reached, 0], 1e-300)
-    return {"speed_below_top": speed, "bins_below_top": int(reached.sum()),
-            "vy_over_vx": float(np.median(ratio)) if reached.any() else np.nan}
-
-
-def _slope(x, y):
-    """Least-squares d ln y / d ln x, or NaN with fewer than 2 points."""
-    ok = np.isfinite(x) & np.isfinite(y)
-    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0]) if ok.sum() >= 2 else np.nan
-
-
-def _verdict(holds) -> str:
-    return "not measured" if holds is None else ("holds" if holds else "does not hold")
-
-
-def claim_speed_vs_confining(rows) -> dict:
-    """Claim 1: at a given amplitude the speed hardly depends on P_c."""
-    slopes = {}
-    for kind in ("P", "S"):
-        for a in sorted({r["amplitude"] for r in rows}):
-            pts = [(r["confining_pressure"], r["speed_below_top"]) for r in rows if r["kind"] == kind
-                   and r["amplitude"] == a]
-            slopes[f"{kind} {a * 1e3:g} mm"] = _slope(*map(np.array, zip(*pts)))
-    known = [v for v in slopes.values() if np.isfinite(v)]
-    holds = None if not known else bool(max(abs(v) for v in known) < FLAT_SLOPE)
-    text = ", ".join(f"{k}: {v:+.3f}" for k, v in slopes.items())
-    return {"claim": "speed nearly independent of P_c at a given amplitude", "verdict": _verdict(holds),
-            "numbers": f"d ln v / d ln P_c = {text} (|slope| < {FLAT_SLOPE} holds; Hertz alone: 1/6)"}
-
-
-def claim_p_equals_s(rows) -> dict:
-    """Claim 2: P and S pulses of equal amplitude travel at about one speed."""
-    speed = {(r["kind"], r["confining_pressure"], r["amplitude"]): r["speed_below_top"] for r in rows}
-    ratios = [speed[("S", p, a)] / speed[("P", p, a)] for (k, p, a) in speed
-              if k == "P" and ("S", p, a) in speed and np.isfinite(speed[("S", p, a)] / speed[k, p, a])]
-    holds = None if not ratios else bool(max(abs(r - 1) for r in ratios) < SAME_SPEED)
-    text = ", ".join(f"{r:.3f}" for r in ratios) or "none measured"
-    return {"claim": "P and S speeds about equal at equal amplitude", "verdict": _verdict(holds),
-            "numbers": f"v_S / v_P = {text} (within {SAME_SPEED:.0%} of 1 holds)"}
-
-
-def claim_s_becomes_p(rows) -> dict:
-    """Claim 3: below the top bins an S pulse's envelope is dominated by v_y."""
-    ratios = [r["vy_over_vx"] for r in rows if r["kind"] == "S" and r["bins_below_top"] >= MIN_BINS]
-    holds = None if not ratios else bool(min(ratios) > 1)
-    text = ", ".join(f"{v:.2f}" for v in ratios) or "none measured"
-    return {"claim": "S -> P below the top bins (v_y dominates the envelope)", "verdict": _verdict(holds),
-            "numbers": f"S pulses, median over reached bins 1-19 of peak |v_y| / peak |v_x| = {text} (> 1 holds)"}
-
-
-def claim_one_power_law(joint) -> dict:
-    """Claim 4: P and S follow one power law in the stable pressure."""
-    if joint is None or joint.p_value is None:
-        return {"claim": "one power law v = a P_stable^b for P and S", "verdict": _verdict(None),
-                "numbers": "too few measured pulses to fit both kinds"}
-    f = joint.fits
-    return {"claim": "one power law v = a P_stable^b for P and S",
-            "verdict": _verdict(bool(joint.p_value >= SAME_EXPONENT_P)),
-            "numbers": f"b_P = {f['P'].b:.3f} +- {f['P'].b_err:.3f}, b_S = {f['S'].b:.3f} +- {f['S'].b_err:.3f}, "
-                       f"a_P = {f['P'].a:.3g}, a_S = {f['S'].a:.3g}; b_P - b_S = {joint.exponent_difference:.3f} "
-                       f"+- {joint.exponent_difference_err:.3f}, p = {joint.p_value:.2g} "
-                       f"(p >= {SAME_EXPONENT_P} holds)"}
-
-
 def run_pulses(out: Path):
     """The P and S pulses of the demo grid: table rows (with the speeds
     measured below the top bins) and the 1 kPa, 1 mm pulses for the figures."""
@@ -150,7 +67,7 @@ def run_pulses(out: Path):
         name = seed_name(pressure)
         for kind in ("P", "S"):
             for res in pulses(name, kind, DEMO_AMPLITUDES, duration=DEMO_DURATION, batched=False):
-                rows.append({**result_row(name, res), **measured_where_arrived(res)})
+                rows.append(result_row(name, res))
                 r = rows[-1]
                 print(f"  {name:>13} {kind} A = {res.amplitude * 1e3:4.1f} mm: v = {r['speed_below_top']:6.1f} m/s "
                       f"over {r['bins_below_top']:2d} bins below the top, P_stable = {res.stable_pressure:9.4g} Pa, "
@@ -164,6 +81,7 @@ def main(out: Path):
     """The paper in miniature on the shipped seed columns: Fig. 2, P and S
     pulses at 3 confining pressures, the tables, Figs. 3-7, the fitted laws
     and the verdicts on the paper's claims."""
+    from .claims import claim_one_power_law, claim_p_equals_s, claim_s_becomes_p, claim_speed_vs_confining
     from .powerlaw import fit_power_law_by_kind
 
     from .compression import SPEEDS, compression_study, report

@@ -16,7 +16,8 @@ import math
 import numpy as np
 
 # The per-pulse measurements an ensemble reports as mean +- standard error.
-QUANTITIES = ("wave_speed", "wave_speed_fit", "induced_pressure", "induced_pressure_piston", "stable_pressure")
+QUANTITIES = ("wave_speed", "wave_speed_fit", "speed_below_top", "bins_below_top", "vy_over_vx", "induced_pressure",
+              "induced_pressure_piston", "stable_pressure")
 
 
 def mean_and_error(values) -> tuple[float, float, int]:
@@ -56,7 +57,7 @@ class EnsemblePulse:
         """(M,) the members' ``quantity`` (a ``QUANTITIES`` name; NaN where a member has none)."""
         if quantity not in QUANTITIES:
             raise ValueError(f"quantity must be one of {', '.join(QUANTITIES)}, got {quantity!r}")
-        return np.asarray([np.nan if v is None else v for v in (s[quantity] for s in self.member_summaries)],
+        return np.asarray([np.nan if v is None else v for v in (s.get(quantity) for s in self.member_summaries)],
                           float)
 
     @functools.cached_property

@@ -94,7 +94,8 @@ def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_
     ax.set_xlabel("confining pressure $P_c$ (Pa)")
     ax.set_ylabel(f"{kind}-wave speed (m/s)")
     ax.set_title(f"{kind} pulses: speed vs confining pressure")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -122,12 +123,15 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
             p = np.geomspace(pts[:, 0].min(), pts[:, 0].max(), 50)
             ax.loglog(p, f.predict(p), "-", color=colour,
                       label=f"{kind}: v = {f.a:.3g} P$^{{{f.b:.3f} \\pm {f.b_err:.3f}}}$")
-    _label_log_axis(ax.xaxis)
-    _label_log_axis(ax.yaxis, plain=True)
+    if ax.get_legend_handles_labels()[0]:
+        _label_log_axis(ax.xaxis)
+        _label_log_axis(ax.yaxis, plain=True)
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no pulse measured", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("stable pressure $P_c + P_{induced}$ (Pa)")
     ax.set_ylabel("wave speed (m/s)")
     ax.set_title("Wave speed vs stable pressure")
-    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

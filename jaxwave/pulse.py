@@ -51,6 +51,8 @@ from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, spe
 
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
 SPEED_BINS = (16, 7)      # bins (from 1) of the default wave speed
+TOP_BINS = 6              # the top bins (20-25 of 25: the driven grains and the S drive's near field)
+MIN_BINS = 3              # reached bins below the top bins that speed_below_top needs
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -111,6 +113,34 @@ class PulseResult:
     def wave_speed_fit(self, method: str | None = None) -> float:
         """m/s from a least-squares fit over every reached bin."""
         return float(speed_fit(self.arrival_times(method), self.bed_height))
+
+    def _below_top(self):
+        """(arrival times (n_bins - TOP_BINS,) s, reached mask) of the bins below the top bins."""
+        below = self.n_bins - TOP_BINS
+        arrivals = np.asarray(arrival_times(self.time, self.bin_kinetic_energy[:, :below]))
+        return arrivals, np.isfinite(arrivals)
+
+    @property
+    def speed_below_top(self) -> float:
+        """m/s fitted over the bins below the top bins that the pulse reached
+        (NaN if fewer than ``MIN_BINS``): where a pulse arrives, not where it is driven."""
+        arrivals, reached = self._below_top()
+        height = self.bed_height * (self.n_bins - TOP_BINS) / self.n_bins
+        return float(speed_fit(arrivals, height)) if reached.sum() >= MIN_BINS else float("nan")
+
+    @property
+    def bins_below_top(self) -> int:
+        """How many bins below the top bins the pulse reached."""
+        return int(self._below_top()[1].sum())
+
+    @property
+    def vy_over_vx(self) -> float:
+        """The median over the reached bins below the top bins of peak |v_y| /
+        peak |v_x| (Fig. 6's envelopes; > 1: the motion is longitudinal)."""
+        reached = self._below_top()[1]
+        envelope = self.bins.vmax[:, :self.n_bins - TOP_BINS].max(0)
+        ratio = envelope[reached, 1] / np.maximum(envelope[reached, 0], 1e-300)
+        return float(np.median(ratio)) if reached.any() else float("nan")
 
     @property
     def confining_pressure(self) -> float:
@@ -184,6 +214,8 @@ class PulseResult:
                 "stable_pressure": number(self.stable_pressure),
                 "wave_speed": number(self.wave_speed()) if self.n_bins >= max(SPEED_BINS) else None,
                 "wave_speed_fit": number(self.wave_speed_fit()),
+                **({"speed_below_top": number(self.speed_below_top), "bins_below_top": self.bins_below_top,
+                    "vy_over_vx": number(self.vy_over_vx)} if self.n_bins > TOP_BINS else {}),
                 "arrival_times": [number(t) for t in self.arrival_times()],
                 "max_strain": self.max_strain, "peak_speed": self.peak_speed, "warnings": self.warnings,
                 "n_particles": self.column.n_particles, "n_steps": self.n_steps,

@@ -32,9 +32,9 @@ from .ensemble import ensemble_rows
 from .pulse import check_pulse_on_column, pulses
 from .pulse_spec import PulseSpec, pulse_spec
 
-RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit",
-           "induced_pressure", "induced_pressure_piston", "stable_pressure", "n_particles", "n_steps", "seconds",
-           "arrival_times")
+RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit", "speed_below_top",
+           "bins_below_top", "vy_over_vx", "induced_pressure", "induced_pressure_piston", "stable_pressure",
+           "n_particles", "n_steps", "seconds", "arrival_times")
 # Settings that change a row's result; a table written without one of them
 # reads as its default (FALLBACK_DEFAULTS).
 FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
@@ -318,7 +318,9 @@ def _append(path, rows):
     for row in rows:
         cells = {key: setting_text(key, row.get(key)) for key in SETTINGS}
         times = " ".join(repr(float(t)) for t in row["arrival_times"])
-        writer.writerow({**{k: row.get(k) for k in RESULTS}, **cells, "arrival_times": times})
+        results = {k: ("" if row.get(k) is None or (isinstance(row.get(k), float) and np.isnan(row.get(k)))
+                       else row.get(k)) for k in RESULTS}
+        writer.writerow({**results, **cells, "arrival_times": times})
     with open(path, "a", newline="") as f:
         f.write(text.getvalue())
         f.flush()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jaxwave.demo import claim_p_equals_s, claim_s_becomes_p, claim_speed_vs_confining
+from jaxwave.claims import claim_p_equals_s, claim_s_becomes_p, claim_speed_vs_confining
 
 
 def table(exponent, s_factor=1.0, vy_over_vx=3.0, bins=10):
