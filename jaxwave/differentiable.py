@@ -64,6 +64,7 @@ class DifferentiablePulse:
     body_rows: object
     n_chunks: int
     records_per_chunk: int
+    arrival: str = "soft"
 
     @property
     def time(self) -> np.ndarray:
@@ -108,7 +109,7 @@ class DifferentiablePulse:
                 / self.reference.material.density * u**2
             t = arrival_times(time, ke, "front", level=level)
         else:
-            t = arrival_times(time, ke, "soft")
+            t = arrival_times(time, ke, self.arrival)
         return jnp.where(failed, jnp.nan, t)
 
     def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
@@ -127,11 +128,15 @@ class DifferentiablePulse:
 
 
 def differentiable_pulse(column, kind: str | None = None, amplitude: float | None = None, *,
-                         spec: PulseSpec | None = None, material: Material | None = None,
+                         spec: PulseSpec | None = None, material: Material | None = None, arrival: str = "soft",
                          **settings) -> DifferentiablePulse:
     """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
     program (``binning`` included; not ``subtract_control``); runs it forward
-    once (validating the arguments) to size the rows."""
+    once (validating the arguments) to size the rows. ``arrival``: how a
+    pulse's bin arrival is timed, "soft" (the soft peak) or "rise" (the
+    crossing of half the bin's peak energy; :mod:`jaxwave.wavespeed`)."""
+    if arrival not in ("soft", "rise"):
+        raise ValueError(f'arrival must be "soft" or "rise", got {arrival!r}')
     from .seeds import load_column
     from .column import Column
     if not isinstance(column, Column):
@@ -149,7 +154,7 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     n_records = spec.n_steps // spec.record_every
     per_chunk = _records_per_chunk(n_records)
     return DifferentiablePulse(spec.kind, reference, engine, particles, rows, body_rows, n_records // per_chunk,
-                               per_chunk)
+                               per_chunk, arrival)
 
 
 def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = None, *, bins=(16, 7),

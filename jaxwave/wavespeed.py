@@ -1,8 +1,11 @@
 """Arrival times and wave speeds from per-bin kinetic energy (paper §3.2).
 
 A bin's arrival time is the time of its largest total kinetic energy
-(``method="peak"``, the paper's), or a differentiable soft peak: the mean
-time weighted by exp(s (E / E_max - 1)) with sharpness s (``"soft"``). A bin
+(``method="peak"``, the paper's), a differentiable soft peak: the mean
+time weighted by exp(s (E / E_max - 1)) with sharpness s (``"soft"``), or
+the pulse's rise: the first time the bin's energy crosses ``RISE_LEVEL`` of
+its own peak, interpolated between records (``"rise"``; continuous in the
+parameters where a soft peak jumps between two competing maxima). A bin
 is *not reached* (NaN) when its largest energy is below ``threshold`` times
 the largest of any bin but the one next to the piston (which holds the
 driven grains), or falls on the last record (still rising); and the
@@ -29,11 +32,12 @@ import functools
 import jax
 import jax.numpy as jnp
 
-METHODS = ("peak", "soft", "front")
+METHODS = ("peak", "soft", "front", "rise")
 THRESHOLD = 1e-3        # a bin whose peak energy is below this x the largest bin's is not reached
 SHARPNESS = 200.0       # of the soft peak
 JUMP = 3.0              # a delay this many times the mean delay above it ends the incident front
 FRONT_LEVEL = 0.5       # of a step front's kinetic-energy plateau
+RISE_LEVEL = 0.5        # "rise": the first crossing of this fraction of the bin's own peak energy
 
 
 def reached(energy, threshold: float = THRESHOLD):
@@ -62,6 +66,9 @@ def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHO
         t = front_crossing(time, energy, level)
         return jnp.where(incident_front(t), t, jnp.nan)
     ok = reached(energy, threshold)
+    if method == "rise":
+        t = front_crossing(time, energy, RISE_LEVEL * jnp.max(energy, 0))
+        return jnp.where(ok & incident_front(jnp.where(ok, t, jnp.nan)), t, jnp.nan)
     if method == "peak":
         t = time[jnp.argmax(energy, 0)]
     else:
