@@ -8,7 +8,9 @@ E = 5e9 Pa (and mu = 0.2), with ``inverse.invert_material``: L-BFGS through
 the simulator on the ensemble mean. Each residual is over the standard
 error of the difference (the targets' and the fitted ensemble mean's), so
 the reported 1-sigma includes the packing-to-packing scatter of both sets.
-The question is whether the truth lies within it.
+The question is whether the truth lies within it. Arrivals are the rise
+through half each bin's peak energy (``--arrival rise``), whose derivative
+follows the trend of the speed (docs/validation.md).
 
 ``--depth`` keeps only the top of each column (lowered onto the wall), and
 the speed is fitted over the bins the pulse reaches within ``--duration``.
@@ -27,21 +29,23 @@ import time
 import jaxwave as jw
 from inverse import invert_material
 from jaxwave.column import top_of
+from jaxwave.differentiable import wave_speed_fn
+from jaxwave.ensemble import mean_and_error
 
 TRUE = {"youngs_modulus": 2.1e10, "friction": 0.5}
 START = {"youngs_modulus": 5e9, "friction": 0.2}
 
 
 def targets_on(members, material, amplitudes, options) -> list[dict]:
-    """Mean fitted speed and its standard error of each pulse on ``members``."""
+    """Mean fitted speed (the same measurement the inversion simulates) and
+    its standard error over ``members``, of each pulse."""
     targets = []
     for a in amplitudes:
-        ensemble = jw.pulse(members, "P", a, material=material, progress=False, **options)
-        targets.append(dict(kind="P", amplitude=a, wave_speed=ensemble.mean("wave_speed_fit"),
-                            wave_speed_error=ensemble.error("wave_speed_fit"),
-                            members=[float(v) for v in ensemble.values("wave_speed_fit")]))
-        print(f"  target {a * 1e3:g} mm: v = {targets[-1]['wave_speed']:.2f} +- {targets[-1]['wave_speed_error']:.2f} "
-              f"m/s (members {', '.join(f'{v:.2f}' for v in targets[-1]['members'])})")
+        speeds = [float(wave_speed_fn(m, "P", a, bins="fit", **options)(material)) for m in members]
+        mean, error, _ = mean_and_error(speeds)
+        targets.append(dict(kind="P", amplitude=a, wave_speed=mean, wave_speed_error=error, members=speeds))
+        print(f"  target {a * 1e3:g} mm: v = {mean:.2f} +- {error:.2f} m/s "
+              f"(members {', '.join(f'{v:.2f}' for v in speeds)})", flush=True)
     return targets
 
 
@@ -72,6 +76,8 @@ def main():
     parser.add_argument("--n-bins", type=int, default=16)
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--only", choices=("youngs_modulus", "friction"), default=None)
+    parser.add_argument("--arrival", choices=("soft", "rise"), default="rise",
+                        help="bin arrivals: the soft peak, or the rise through half the peak energy")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     start = time.perf_counter()
@@ -81,7 +87,7 @@ def main():
     if set(args.targets.split(",")) & set(args.fit.split(",")):
         parser.error("--targets and --fit must be different packings")
     amplitudes = [float(a) for a in args.amplitudes.split(",")]
-    options = dict(duration=args.duration, n_bins=args.n_bins)
+    options = dict(duration=args.duration, n_bins=args.n_bins, arrival=args.arrival)
     base = members[0].material
     assert base.youngs_modulus == TRUE["youngs_modulus"]
     report = {"settings": vars(args)}

@@ -130,3 +130,33 @@ def test_gradient_on_a_seed_column_matches_finite_differences():
         exact = float(getattr(grad, name))
         assert np.isfinite(exact) and exact != 0.0
         assert central_difference(f, column.material, name, 1e-6) == pytest.approx(exact, rel=1e-4), name
+
+
+def _elasticity(f, material, step=1e-2):
+    """(exact, central-difference at ``step``) d ln v / d ln E of the speed ``f``."""
+    e = material.youngs_modulus
+    v = float(f(material))
+    exact = float(jax.grad(f)(material).youngs_modulus) * e / v
+    up, down = (float(f(dataclasses.replace(material, youngs_modulus=e * (1 + s)))) for s in (step, -step))
+    return exact, (up - down) / (2 * step * v)
+
+
+@pytest.mark.slow
+def test_rise_arrivals_give_derivatives_that_follow_the_trend_where_soft_peaks_do_not():
+    # 1 mm P pulses on the tops (0.25 m) of four independent 1 kPa packings.
+    # The large-step (1 %) central difference sees the trend of the speed in
+    # E, not its wiggles. With soft peaks the exact derivative of packing 0
+    # is 38 % below it; timed by the rise through half each bin's peak energy,
+    # every packing's derivative and the ensemble mean's follow it.
+    from jaxwave.column import top_of
+    members = [top_of(c, 0.25) for c in jw.load_ensemble("seed-1000Pa", 4)]
+    material = members[0].material
+    options = dict(duration=6e-4, n_bins=10, bins="fit")
+    exact, trend = _elasticity(wave_speed_fn(members[0], "P", 1e-3, arrival="soft", **options), material)
+    assert abs(exact / trend - 1) > 0.2
+    ensemble = wave_speed_fn(members, "P", 1e-3, arrival="rise", **options)
+    for program in ensemble.programs:
+        exact, trend = _elasticity(lambda m, p=program: p.wave_speed(m, bins="fit"), material)
+        assert exact == pytest.approx(trend, rel=0.03)
+    exact, trend = _elasticity(ensemble, material)
+    assert exact == pytest.approx(trend, rel=0.02)
