@@ -6,8 +6,9 @@ d ln v / d ln E of the fitted speed of one P pulse, exactly (``jax.grad`` of
 the ensemble mean, :func:`jaxwave.differentiable.wave_speed_fn`) and by a
 central difference of step ``--step`` (1e-2: the large step that sees the
 trend, not the wiggles), for each member alone and for M = 2 ... all;
-once per arrival definition (``--arrivals``: the soft peak, and the rise
-through half the bin's peak energy).
+once per arrival definition (``--arrivals``: the soft peak, the rise
+through half the bin's peak energy, and that rise over the bins the forward
+run reached).
 
     python examples/ensemble_gradient.py [--ensemble seed-1000Pa] [--depth 0.25] [--amplitude 1e-3]
 """
@@ -49,7 +50,7 @@ def main():
     parser.add_argument("--duration", type=float, default=6e-4, help="s")
     parser.add_argument("--n-bins", type=int, default=10)
     parser.add_argument("--step", type=float, default=1e-2)
-    parser.add_argument("--arrivals", default="soft,rise", help="arrival definitions, comma-separated")
+    parser.add_argument("--arrivals", default="soft,rise,rise-fixed", help="arrival definitions, comma-separated")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     start = time.perf_counter()

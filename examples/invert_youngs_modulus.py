@@ -76,8 +76,9 @@ def main():
     parser.add_argument("--n-bins", type=int, default=16)
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--only", choices=("youngs_modulus", "friction"), default=None)
-    parser.add_argument("--arrival", choices=("soft", "rise"), default="rise",
-                        help="bin arrivals: the soft peak, or the rise through half the peak energy")
+    parser.add_argument("--arrival", choices=("soft", "rise", "rise-fixed"), default="rise",
+                        help="bin arrivals: the soft peak, the rise through half the peak energy, or that rise "
+                             "over the bins reached at the start")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     start = time.perf_counter()

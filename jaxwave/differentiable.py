@@ -40,7 +40,9 @@ from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .rows import start_rows
 from .simulate import _particles, bin_options
-from .wavespeed import FRONT_LEVEL, arrival_times, speed_between, speed_fit
+from .wavespeed import FRONT_LEVEL, RISE_LEVEL, arrival_times, front_crossing, speed_between, speed_fit
+
+ARRIVALS = ("soft", "rise", "rise-fixed")
 
 
 def _records_per_chunk(n_records: int) -> int:
@@ -108,9 +110,17 @@ class DifferentiablePulse:
             level = FRONT_LEVEL * 0.5 * jnp.asarray(self.reference.bin_mass, ke.dtype) * material.density \
                 / self.reference.material.density * u**2
             t = arrival_times(time, ke, "front", level=level)
+        elif self.arrival == "rise-fixed":
+            level = RISE_LEVEL * jnp.max(ke, 0)
+            t = jnp.where(jnp.asarray(self.reference_reached), front_crossing(time, ke, level), jnp.nan)
         else:
             t = arrival_times(time, ke, self.arrival)
         return jnp.where(failed, jnp.nan, t)
+
+    @property
+    def reference_reached(self) -> np.ndarray:
+        """(n_bins,) bool: the bins the forward run at the construction material reached (its rise arrivals)."""
+        return np.isfinite(self.reference.arrival_times("rise"))
 
     def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
         """m/s between ``bins`` (numbered from 1), or over all reached bins
@@ -134,9 +144,13 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     program (``binning`` included; not ``subtract_control``); runs it forward
     once (validating the arguments) to size the rows. ``arrival``: how a
     pulse's bin arrival is timed, "soft" (the soft peak) or "rise" (the
-    crossing of half the bin's peak energy; :mod:`jaxwave.wavespeed`)."""
-    if arrival not in ("soft", "rise"):
-        raise ValueError(f'arrival must be "soft" or "rise", got {arrival!r}')
+    crossing of half the bin's peak energy; :mod:`jaxwave.wavespeed`), the
+    bins that count decided anew at each material as in a forward run; or
+    "rise-fixed": rises, over the bins the forward run at the construction
+    material reached, so that no bin enters or leaves the measurement as
+    the material changes (the speed is then continuous in the material)."""
+    if arrival not in ARRIVALS:
+        raise ValueError(f"arrival must be one of {ARRIVALS}, got {arrival!r}")
     from .seeds import load_column
     from .column import Column
     if not isinstance(column, Column):
