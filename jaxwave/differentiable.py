@@ -119,7 +119,7 @@ class DifferentiablePulse:
 
     @property
     def reference_reached(self) -> np.ndarray:
-        """(n_bins,) bool: the bins the forward run at the construction material reached (its rise arrivals)."""
+        """One bool per bin: whether the forward run at the construction material reached it (by its rise)."""
         return np.isfinite(self.reference.arrival_times("rise"))
 
     def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
