@@ -41,7 +41,8 @@ def targets_on(members, material, amplitudes, options) -> list[dict]:
     its standard error over ``members``, of each pulse."""
     targets = []
     for a in amplitudes:
-        speeds = [float(wave_speed_fn(m, "P", a, bins="fit", **options)(material)) for m in members]
+        speeds = [float(wave_speed_fn(m, "P", a, bins="fit", material=material, **options)(material))
+                  for m in members]   # built at ``material``: its model terms (friction) are the program's
         mean, error, _ = mean_and_error(speeds)
         targets.append(dict(kind="P", amplitude=a, wave_speed=mean, wave_speed_error=error, members=speeds))
         print(f"  target {a * 1e3:g} mm: v = {mean:.2f} +- {error:.2f} m/s "
