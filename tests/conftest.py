@@ -89,3 +89,18 @@ def lammps():
         pytest.skip("lammps is not installed")
     from jaxwave.lammps import load_lammps
     return load_lammps()
+
+
+class FakePulse:
+    """What a sweep reads from a pulse result, without a run."""
+
+    def __init__(self, kind, amplitude):
+        self.kind, self.amplitude = kind, amplitude
+
+    def summary(self):
+        return dict(kind=self.kind, amplitude=self.amplitude, confining_pressure=1000.0, wave_speed=100.0,
+                    wave_speed_fit=101.0 + self.amplitude, induced_pressure=1.0, induced_pressure_piston=2.0,
+                    stable_pressure=1001.0, n_particles=549, n_steps=1000, wall_seconds=0.1)
+
+    def arrival_times(self):
+        return np.linspace(1e-4, 2e-3, 25) * (1 + self.amplitude)

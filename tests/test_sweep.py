@@ -13,6 +13,8 @@ import jaxwave as jw
 from jaxwave.pulse import pulses
 from jaxwave.sweep import TornRowWarning, as_structured, read_table
 
+from conftest import FakePulse
+
 
 
 OPTIONS = dict(duration=1.5e-3)
@@ -62,21 +64,6 @@ def test_sharding_over_two_cpu_devices_gives_the_same_table(chains, tmp_path):
     sharded = [float(v) for v in out.stdout.strip().splitlines()[-1].strip("[]").split(",")]
     local = [p.wave_speed_fit() for p in pulses(chains, "P", [3e-6, 1e-5, 3e-5], **OPTIONS)]
     np.testing.assert_allclose(sharded, local, rtol=1e-12)
-
-
-class FakePulse:
-    """What a sweep reads from a pulse result, without a run."""
-
-    def __init__(self, kind, amplitude):
-        self.kind, self.amplitude = kind, amplitude
-
-    def summary(self):
-        return dict(kind=self.kind, amplitude=self.amplitude, confining_pressure=1000.0, wave_speed=100.0,
-                    wave_speed_fit=101.0 + self.amplitude, induced_pressure=1.0, induced_pressure_piston=2.0,
-                    stable_pressure=1001.0, n_particles=549, n_steps=1000, wall_seconds=0.1)
-
-    def arrival_times(self):
-        return np.linspace(1e-4, 2e-3, 25) * (1 + self.amplitude)
 
 
 @pytest.fixture
@@ -157,7 +144,7 @@ import importlib, sys, numpy as np
 sys.path.insert(0, {tests!r})
 import jaxwave as jw
 from conftest import unmeasured_column
-from test_sweep import FakePulse
+from conftest import FakePulse
 sweep_module = importlib.import_module("jaxwave.sweep")
 sweep_module.pulses = lambda column, kind, amplitudes, **o: [FakePulse(kind, a) for a in amplitudes]
 print("ready", flush=True)
