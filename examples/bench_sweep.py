@@ -30,7 +30,7 @@ def main():
         members = jw.load_ensemble(args.column)
         n, what = len(members), f"packings of the {args.column} ensemble"
         for batched in (True, False):
-            jw.pulse(members, "P", 1e-3, duration=4 * 4e-6, batched=batched, progress=False)   # compile
+            jw.pulse(members, "P", 1e-3, duration=args.duration, batched=batched, progress=False)   # compile
             start = time.perf_counter()
             results = jw.pulse(members, "P", 1e-3, duration=args.duration, batched=batched, progress=False).members
             timings[batched] = time.perf_counter() - start

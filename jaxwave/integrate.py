@@ -89,6 +89,28 @@ def clear_caches():
     jax.clear_caches()
 
 
+def engine_keys(scene: Scene, material: Material, dt: float, *, record_every: int = 1, trajectory: bool = False,
+                n_bins: int = 0, precision: str = "f64", skin: float | None = None,
+                capacity_multiplier: float = 1.25, binning: str = "eulerian",
+                subtract_control: bool = False) -> tuple[tuple, tuple]:
+    """(structure, radii) of the engine :func:`make_engine` gives ``scene``
+    (same options): what must be equal for two scenes to share it, and the
+    largest grain and rigid-member radii it is built for
+    (:func:`jaxwave.rows.bound`; an engine built for larger radii holds the
+    contacts of smaller ones)."""
+    height = math.ceil(scene.height / HEIGHT_STEP - 1e-9) * HEIGHT_STEP
+    rigid = scene.rigid_member
+    r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
+    lo = min(0.0, float(scene.position[:, 1].min()))
+    span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
+    structure = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
+                 float(scene.gravity), float(scene.background_damping), height, scene.minimize, lo, span,
+                 scene.lateral_bounds, material.damping, material.frictional, float(dt), record_every, trajectory,
+                 n_bins, precision, skin, capacity_multiplier, binning, subtract_control)
+    radii = (bound(float(r_grains.max())), bound(float(scene.radius[rigid].max())) if rigid.any() else 0.0)
+    return structure, radii
+
+
 def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
                 trajectory: bool = False, n_bins: int = 0, precision: str = "f64", skin: float | None = None,
                 capacity_multiplier: float = 1.25, binning: str = "eulerian",
@@ -99,17 +121,12 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     ``HEIGHT_STEP``, both rounded up) share one compiled engine.
     ``binning``, ``subtract_control``: see :class:`jaxwave.observe.BinSpec`
     (a control-subtracting engine runs only batched)."""
-    scene = dataclasses.replace(scene, height=math.ceil(scene.height / HEIGHT_STEP - 1e-9) * HEIGHT_STEP)
-    rigid = scene.rigid_member
-    r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
-    lo = min(0.0, float(scene.position[:, 1].min()))
-    span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
-    key = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
-           float(scene.gravity), float(scene.background_damping), float(scene.height), scene.minimize, lo, span,
-           scene.lateral_bounds, bound(float(r_grains.max())), bound(float(scene.radius[rigid].max())) if rigid.any()
-           else 0.0,
-           material.damping, material.frictional, float(dt), record_every, trajectory, n_bins, precision, skin,
-           capacity_multiplier, binning, subtract_control)
+    structure, radii = engine_keys(scene, material, dt, record_every=record_every, trajectory=trajectory,
+                                   n_bins=n_bins, precision=precision, skin=skin,
+                                   capacity_multiplier=capacity_multiplier, binning=binning,
+                                   subtract_control=subtract_control)
+    key = structure + radii
+    scene = dataclasses.replace(scene, height=structure[7])     # the domain top, rounded up
     if key not in _ENGINES:
         _ENGINES[key] = build_engine(scene, material, dt, record_every, trajectory, n_bins, precision, skin,
                                      capacity_multiplier, binning, subtract_control)

@@ -313,13 +313,20 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     if batched is None:
         batched = jax.default_backend() != "cpu"
     materials = {material_key(column.material if material is None else material) for column in columns}
-    if not batched or spec.subtract_control or len(materials) > 1 or len(columns) == 1:
+    if spec.subtract_control or len(materials) > 1 or len(columns) == 1:
         return EnsemblePulse(tuple(pulses(column, spec=spec, amplitudes=[spec.amplitude], material=material,
                                           progress=progress, batched=False)[0] for column in columns))
     material = columns[0].material if material is None else material
+    scenes = [spec.scene(column) for column in columns]
+    top = max(float(scene.height) for scene in scenes)            # one domain: the members share an engine
+    scenes = [dataclasses.replace(scene, height=top) for scene in scenes]
     bins = [_bin_spec(column, spec) for column in columns]
-    runs = run_batch([spec.scene(column) for column in columns], material, spec.dt, spec.n_steps,
-                     spec.record_every, **_run_options(spec, spec.amplitude, bins, progress))
+    if not batched:
+        runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin,
+                    **_run_options(spec, spec.amplitude, b, progress)) for scene, b in zip(scenes, bins)]
+    else:
+        runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every,
+                         **_run_options(spec, spec.amplitude, bins, progress))
     return EnsemblePulse(tuple(_result(spec, column, material, res, (res.body_force[:, 0], res.wall_force))
                                for column, res in zip(columns, runs)))
 

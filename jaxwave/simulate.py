@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 
 from . import checks
 from .driver import chunk_plan, drive
-from .integrate import BATCH, DTYPES, Engine, make_engine
+from .integrate import BATCH, DTYPES, Engine, engine_keys, make_engine
 from .material import Material, hertz_collision_time
 from .neighbors import neighbor_path
 from .observe import Bins, BinSpec
@@ -301,27 +301,29 @@ def _batch_engine(scenes, material: Material, dt: float, record_every: int, bins
     options = dict(record_every=record_every, precision=precision, **bin_options(bins))
     cover = covering_scene(scenes)
     engine = make_engine(cover, material, dt, **options)
+    structure, radii = engine_keys(cover, material, dt, **options)
     for scene in scenes:
-        if make_engine(dataclasses.replace(scene, height=cover.height, radius=cover.radius), material, dt,
-                       **options) is not engine:
+        s, r = engine_keys(dataclasses.replace(scene, height=cover.height), material, dt, **options)
+        if s != structure or any(a > b for a, b in zip(r, radii)):
             raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
     return engine
 
 
 def covering_scene(scenes) -> Scene:
-    """``scenes[0]`` with the highest domain top and, particle by particle,
-    the largest radius of all ``scenes``: its engine's neighbour rows (cutoff
-    2 r_max + skin, cells up to the top) hold the contacts of every scene.
-    Scenes of one column under several pulses are their own cover; the
-    packings of an ensemble differ in radii and bed height."""
+    """The scene of ``scenes`` with the largest grains (its engine's neighbour
+    cutoff, 2 r_max + skin, holds the contacts of every scene), with the
+    highest domain top of all. Scenes of one column under several pulses
+    are their own cover; the packings of an ensemble differ in radii and
+    bed height."""
     first = scenes[0]
     if any(s.n_particles != first.n_particles for s in scenes):
         raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt); "
                          f"their particle counts are {sorted({s.n_particles for s in scenes})}")
     if len(scenes) == 1:
         return first
-    return dataclasses.replace(first, height=max(float(s.height) for s in scenes),
-                               radius=np.max([s.radius for s in scenes], axis=0))
+    widest = max(scenes, key=lambda s: float(s.radius[~s.rigid_member].max()) if (~s.rigid_member).any()
+                 else float(s.radius.max()))
+    return dataclasses.replace(widest, height=max(float(s.height) for s in scenes))
 
 
 def _member(tree, k: int):
