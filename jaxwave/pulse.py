@@ -34,6 +34,7 @@ residual motion drops out of arrivals, speeds and pressures.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 
 import jax
@@ -114,8 +115,10 @@ class PulseResult:
         """m/s from a least-squares fit over every reached bin."""
         return float(speed_fit(self.arrival_times(method), self.bed_height))
 
+    @functools.cached_property
     def _below_top(self):
-        """(arrival times (n_bins - TOP_BINS,) s, reached mask) of the bins below the top bins."""
+        """(arrival times (n_bins - TOP_BINS,) s, reached mask) of the bins below the top bins
+        (computed once: the result is immutable)."""
         below = self.n_bins - TOP_BINS
         arrivals = np.asarray(arrival_times(self.time, self.bin_kinetic_energy[:, :below]))
         return arrivals, np.isfinite(arrivals)
@@ -124,20 +127,20 @@ class PulseResult:
     def speed_below_top(self) -> float:
         """m/s fitted over the bins below the top bins that the pulse reached
         (NaN if fewer than ``MIN_BINS``): where a pulse arrives, not where it is driven."""
-        arrivals, reached = self._below_top()
+        arrivals, reached = self._below_top
         height = self.bed_height * (self.n_bins - TOP_BINS) / self.n_bins
         return float(speed_fit(arrivals, height)) if reached.sum() >= MIN_BINS else float("nan")
 
     @property
     def bins_below_top(self) -> int:
         """How many bins below the top bins the pulse reached."""
-        return int(self._below_top()[1].sum())
+        return int(self._below_top[1].sum())
 
     @property
     def vy_over_vx(self) -> float:
         """The median over the reached bins below the top bins of peak |v_y| /
         peak |v_x| (Fig. 6's envelopes; > 1: the motion is longitudinal)."""
-        reached = self._below_top()[1]
+        reached = self._below_top[1]
         envelope = self.bins.vmax[:, :self.n_bins - TOP_BINS].max(0)
         ratio = envelope[reached, 1] / np.maximum(envelope[reached, 0], 1e-300)
         return float(np.median(ratio)) if reached.any() else float("nan")

@@ -56,7 +56,7 @@ def result_row(name: str, res, settings: dict | None = None) -> dict:
     """The table row of one pulse on the column called ``name``, with its
     ``settings`` (default: read from the result)."""
     s = res.summary()
-    row = {key: s.get(key) for key in RESULTS if key in s}
+    row = {key: (np.nan if s[key] is None and key not in TEXT else s[key]) for key in RESULTS if key in s}
     row.update(column=name, seconds=s["wall_seconds"], arrival_times=res.arrival_times())
     row.update(settings if settings is not None else result_settings(res))
     return row
@@ -288,14 +288,18 @@ def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
     return done
 
 
+def _cell(value):
+    """A result as a table cell: "" for None and NaN (read back as NaN)."""
+    return "" if value is None or (isinstance(value, float) and np.isnan(value)) else value
+
+
 def write_ensemble_table(path, rows: list[dict]):
     """Write :func:`ensemble_table` rows as a CSV table (replacing ``path``)."""
     path = Path(path)
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["column"])
     writer.writeheader()
-    writer.writerows([{k: ("" if v is None or (isinstance(v, float) and np.isnan(v)) else v)
-                       for k, v in row.items()} for row in rows])
+    writer.writerows([{k: _cell(v) for k, v in row.items()} for row in rows])
     path.write_text(text.getvalue())
 
 
@@ -318,9 +322,7 @@ def _append(path, rows):
     for row in rows:
         cells = {key: setting_text(key, row.get(key)) for key in SETTINGS}
         times = " ".join(repr(float(t)) for t in row["arrival_times"])
-        results = {k: ("" if row.get(k) is None or (isinstance(row.get(k), float) and np.isnan(row.get(k)))
-                       else row.get(k)) for k in RESULTS}
-        writer.writerow({**results, **cells, "arrival_times": times})
+        writer.writerow({**{k: _cell(row.get(k)) for k in RESULTS}, **cells, "arrival_times": times})
     with open(path, "a", newline="") as f:
         f.write(text.getvalue())
         f.flush()
