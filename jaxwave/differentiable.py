@@ -40,7 +40,7 @@ from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .rows import start_rows
 from .simulate import _particles, bin_options
-from .wavespeed import FRONT_LEVEL, RISE_LEVEL, arrival_times, front_crossing, speed_between, speed_fit
+from .wavespeed import FRONT_LEVEL, arrival_times, rise_times, speed_between, speed_fit
 
 ARRIVALS = ("soft", "rise", "rise-fixed")
 
@@ -111,8 +111,7 @@ class DifferentiablePulse:
                 / self.reference.material.density * u**2
             t = arrival_times(time, ke, "front", level=level)
         elif self.arrival == "rise-fixed":
-            level = RISE_LEVEL * jnp.max(ke, 0)
-            t = jnp.where(jnp.asarray(self.reference_reached), front_crossing(time, ke, level), jnp.nan)
+            t = jnp.where(jnp.asarray(self.reference_reached), rise_times(time, ke), jnp.nan)
         else:
             t = arrival_times(time, ke, self.arrival)
         return jnp.where(failed, jnp.nan, t)

@@ -76,9 +76,10 @@ class EnsemblePulse:
         """JSON record: each quantity's mean, ``<q>_error`` and ``<q>_members``, and each member's summary."""
         out = {"kind": self.kind, "amplitude": self.amplitude, "n_members": self.n_members}
         for quantity in QUANTITIES:
-            mean, error, n = mean_and_error(self.values(quantity))
+            values = self.values(quantity)
+            mean, error, n = mean_and_error(values)
             out.update({quantity: _number(mean), f"{quantity}_error": _number(error), f"{quantity}_n": n,
-                        f"{quantity}_members": [_number(v) for v in self.values(quantity)]})
+                        f"{quantity}_members": [_number(v) for v in values]})
         out["members"] = list(self.member_summaries)
         return out
 

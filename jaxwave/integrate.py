@@ -89,6 +89,11 @@ def clear_caches():
     jax.clear_caches()
 
 
+def engine_top(scene: Scene) -> float:
+    """m: the domain top of ``scene``'s engine, the scene's rounded up to ``HEIGHT_STEP``."""
+    return math.ceil(scene.height / HEIGHT_STEP - 1e-9) * HEIGHT_STEP
+
+
 def engine_keys(scene: Scene, material: Material, dt: float, *, record_every: int = 1, trajectory: bool = False,
                 n_bins: int = 0, precision: str = "f64", skin: float | None = None,
                 capacity_multiplier: float = 1.25, binning: str = "eulerian",
@@ -98,7 +103,7 @@ def engine_keys(scene: Scene, material: Material, dt: float, *, record_every: in
     largest grain and rigid-member radii it is built for
     (:func:`jaxwave.rows.bound`; an engine built for larger radii holds the
     contacts of smaller ones)."""
-    height = math.ceil(scene.height / HEIGHT_STEP - 1e-9) * HEIGHT_STEP
+    height = engine_top(scene)
     rigid = scene.rigid_member
     r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
     lo = min(0.0, float(scene.position[:, 1].min()))
@@ -126,7 +131,7 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
                                    capacity_multiplier=capacity_multiplier, binning=binning,
                                    subtract_control=subtract_control)
     key = structure + radii
-    scene = dataclasses.replace(scene, height=structure[7])     # the domain top, rounded up
+    scene = dataclasses.replace(scene, height=engine_top(scene))
     if key not in _ENGINES:
         _ENGINES[key] = build_engine(scene, material, dt, record_every, trajectory, n_bins, precision, skin,
                                      capacity_multiplier, binning, subtract_control)

@@ -67,7 +67,7 @@ def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHO
         return jnp.where(incident_front(t), t, jnp.nan)
     ok = reached(energy, threshold)
     if method == "rise":
-        t = front_crossing(time, energy, RISE_LEVEL * jnp.max(energy, 0))
+        t = rise_times(time, energy)
         return jnp.where(ok & incident_front(jnp.where(ok, t, jnp.nan)), t, jnp.nan)
     if method == "peak":
         t = time[jnp.argmax(energy, 0)]
@@ -76,6 +76,11 @@ def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHO
         weight = jnp.exp(sharpness * (energy / jnp.max(energy, 0) - 1.0))
         t = jnp.sum(time[:, None] * weight, 0) / jnp.sum(weight, 0)
     return jnp.where(ok & incident_front(jnp.where(ok, t, jnp.nan)), t, jnp.nan)
+
+
+def rise_times(time, energy):
+    """(n_bins,) s: each bin's first crossing of ``RISE_LEVEL`` of its own peak energy (see :func:`front_crossing`)."""
+    return front_crossing(time, energy, RISE_LEVEL * jnp.max(energy, 0))
 
 
 def front_crossing(time, energy, level):
