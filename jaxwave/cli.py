@@ -311,7 +311,8 @@ def _add_study(sub):
     stu.add_argument("--frictions", type=_choices("frictionless", "mindlin"), default="frictionless,mindlin")
     stu.add_argument("--ensemble", type=positive(int), default=None, metavar="N",
                      help="the first N packings of each pressure (default: all shipped)")
-    stu.add_argument("--duration", type=positive(float), default=16e-3, help="s")
+    stu.add_argument("--duration", type=positive(float), default=None,
+                     help="s, for every pulse (default: per amplitude, jaxwave.study.DURATIONS)")
     stu.set_defaults(handler=_study)
 
 

@@ -2,9 +2,13 @@
 and with Mindlin friction, as tables, figures, fits and verdicts.
 
 The grid is ``AMPLITUDES`` x ``PRESSURES`` x P and S pulses, each on every
-shipped packing of the pressure (or its first ``ensemble`` members), run
-``DURATION`` long, once per friction setting (``FRICTIONS``: the shipped
-LL chondrite, and the same with Mindlin friction mu = 0.5 and rotation).
+shipped packing of the pressure (or its first ``ensemble`` members), once
+per friction setting (``FRICTIONS``: the shipped LL chondrite, and the same
+with Mindlin friction mu = 0.5 and rotation). Each amplitude runs for its
+``DURATIONS`` entry: long enough for its slowest pulse to cross most of the
+bins below the top. The weak pulses (``SUBTRACTED``) are measured against an
+undriven control run (``subtract_control``), since the column's residual
+motion is larger than they are.
 For each setting, ``OUT/<setting>/`` receives:
 
 * ``sweep.csv``: one row per pulse and packing (a :func:`jaxwave.sweep`
@@ -15,16 +19,17 @@ For each setting, ``OUT/<setting>/`` receives:
 * ``fits.json``: v = a P_stable^b per kind, weighted by the standard errors;
 * ``fig4-p-speed.png``, ``fig5-s-speed.png``, ``fig7-speed-vs-stable.png``
   with error bars and the fitted laws;
-* ``claims.json``: the four claims' verdicts and numbers (:mod:`jaxwave.claims`).
+* ``claims.json``: the four claims' verdicts and numbers (:mod:`jaxwave.claims`),
+  the number of pulses and packings, and the pulses' summed wall time.
 
-``OUT/claims.md`` puts both settings' verdicts side by side.
+``OUT/claims.md`` puts the verdicts of every setting in ``OUT`` side by side
+(settings may run as separate, concurrent calls).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,15 +39,24 @@ from . import checks
 AMPLITUDES = (1e-5, 5e-5, 1e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)   # m
 PRESSURES = (100, 1_000, 10_000, 50_000)                          # Pa
 FRICTIONS = {"frictionless": 0.0, "mindlin": 0.5}
-DURATION = 16e-3   # s: the slowest pulses (0.01 mm at 100 Pa, ~64 m/s) cross the bins below the top in ~12 ms
+# s per amplitude: the bed is 1.82 m tall; the slowest pulse of each amplitude
+# (over P_c and kind, from an 8 ms sweep) crosses it, or at least 1 m of it
+# for the weak pulses (0.01 mm at 100 Pa: ~64 m/s), within its duration.
+DURATIONS = {1e-5: 16e-3, 5e-5: 16e-3, 1e-4: 16e-3, 5e-4: 12e-3, 1e-3: 10e-3, 2e-3: 8e-3, 5e-3: 6e-3,
+             1e-2: 4e-3}
+LONGEST = max(DURATIONS.values())   # s: an amplitude not in DURATIONS
+SUBTRACTED = (1e-5, 5e-5)   # m: amplitudes measured as v - v_control
 SPEED = "speed_below_top"
 
 
 def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), frictions=tuple(FRICTIONS),
-          ensemble: bool | int = True, duration: float = DURATION, progress: bool = True, **pulse_options) -> dict:
+          ensemble: bool | int = True, duration: float | None = None, subtracted=SUBTRACTED,
+          progress: bool = True, **pulse_options) -> dict:
     """Run (or resume) the study into the folder ``out``; returns
-    {setting: {"claims", "fits", "rows", "means"}}. Every argument is checked
-    (and ``out`` made writable) before the first pulse runs."""
+    {setting: {"claims", "fits", "rows", "means"}}. ``duration`` (s), if
+    given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
+    amplitudes (m) run with ``subtract_control``. Every argument is
+    checked (and ``out`` made writable) before the first pulse runs."""
     from .seeds import seed_name
     out = Path(out)
     unknown = [f for f in frictions if f not in FRICTIONS]
@@ -52,16 +66,16 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
         (out / label).mkdir(parents=True, exist_ok=True)
         checks.writable_file(out / label / "sweep.csv", "--out")
     columns = [seed_name(p) for p in pressures]
-    results, start = {}, time.perf_counter()
+    results = {}
     for label in frictions:
-        results[label] = _one_setting(out / label, columns, amplitudes, kinds, FRICTIONS[label], ensemble,
-                                      duration, progress, pulse_options)
-    (out / "claims.md").write_text(claims_markdown({k: v["claims"] for k, v in results.items()},
-                                                   time.perf_counter() - start))
+        groups = _amplitude_groups(amplitudes, duration, subtracted)
+        results[label] = _one_setting(out / label, columns, groups, kinds, FRICTIONS[label], ensemble, progress,
+                                      pulse_options)
+    write_claims_table(out)
     return results
 
 
-def _one_setting(folder: Path, columns, amplitudes, kinds, friction: float, ensemble, duration, progress,
+def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, ensemble, progress,
                  pulse_options) -> dict:
     """One friction setting of :func:`study`: its sweep, then its report."""
     from .seeds import load_column
@@ -69,9 +83,21 @@ def _one_setting(folder: Path, columns, amplitudes, kinds, friction: float, ense
     base = load_column(columns[0]).material
     material = dataclasses.replace(base, friction=friction)
     folder.mkdir(parents=True, exist_ok=True)
-    rows = sweep(columns, amplitudes, kinds, table=folder / "sweep.csv", ensemble=ensemble, duration=duration,
-                 material=material, progress=progress, **pulse_options)
+    rows = []
+    for (seconds, subtract), group in groups.items():
+        rows += sweep(columns, group, kinds, table=folder / "sweep.csv", ensemble=ensemble, duration=seconds,
+                      subtract_control=subtract, material=material, progress=progress, **pulse_options)
     return {"rows": rows, **report(rows, folder)}
+
+
+def _amplitude_groups(amplitudes, duration, subtracted) -> dict:
+    """{(duration s, subtract_control): [amplitudes, m]}: the study's amplitudes
+    grouped by the settings they run with (each group is one sweep)."""
+    groups = {}
+    for a in amplitudes:
+        seconds = duration if duration is not None else DURATIONS.get(float(a), LONGEST)
+        groups.setdefault((seconds, float(a) in subtracted), []).append(a)
+    return groups
 
 
 def report(rows: list[dict], folder: Path) -> dict:
@@ -90,8 +116,18 @@ def report(rows: list[dict], folder: Path) -> dict:
     plot_speed_vs_stable(measured, joint.fits if joint else {}, folder / "fig7-speed-vs-stable.png", key=SPEED)
     claims = [claim_speed_vs_confining(means), claim_p_equals_s(means), claim_s_becomes_p(means),
               claim_one_power_law(joint)]
-    (folder / "claims.json").write_text(json.dumps(claims, indent=2))
+    (folder / "claims.json").write_text(json.dumps({"claims": claims, **_cost(rows)}, indent=2))
     return {"means": means, "fits": joint, "claims": claims}
+
+
+def _cost(rows) -> dict:
+    """How many pulses ``rows`` hold, on how many packings per pressure (the
+    most of any), and their summed wall time (s)."""
+    members = {}
+    for r in rows:
+        members.setdefault(r["column"], set()).add(r.get("member", 0))
+    return dict(n_pulses=len(rows), n_members=max(map(len, members.values()), default=0),
+                pulse_seconds=float(np.nansum([r.get("seconds", np.nan) for r in rows])))
 
 
 def _fits(means):
@@ -108,11 +144,25 @@ def _fits(means):
                                  speed_err_key=f"{SPEED}_error" if weighted else None)
 
 
-def claims_markdown(claims: dict, seconds: float) -> str:
-    """A Markdown table of the claims' verdicts and numbers, one column per setting."""
-    settings = list(claims)
-    lines = ["| claim | " + " | ".join(settings) + " |", "|---|" + "---|" * len(settings)]
-    for i, first in enumerate(claims[settings[0]]):
-        cells = [f"**{claims[s][i]['verdict']}**: {claims[s][i]['numbers']}" for s in settings]
+def write_claims_table(out) -> None:
+    """Write ``OUT/claims.md`` from the ``claims.json`` of every setting in ``OUT`` (if any)."""
+    out = Path(out)
+    found = {label: json.loads((out / label / "claims.json").read_text()) for label in FRICTIONS
+             if (out / label / "claims.json").exists()}
+    if found:
+        (out / "claims.md").write_text(claims_markdown(found))
+
+
+def claims_markdown(settings: dict) -> str:
+    """A Markdown table of the claims' verdicts and numbers, one column per
+    setting ({setting: claims.json content}), and each setting's cost."""
+    labels = list(settings)
+    lines = ["| claim | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    for i, first in enumerate(settings[labels[0]]["claims"]):
+        cells = [f"**{settings[s]['claims'][i]['verdict']}**: {settings[s]['claims'][i]['numbers']}" for s in labels]
         lines.append(f"| {i + 1}. {first['claim']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + f"\n\nStudy time: {seconds:.0f} s this call.\n"
+    lines.append("")
+    for s in labels:
+        lines.append(f"- {s}: {settings[s]['n_pulses']} pulses on {settings[s]['n_members']} packing(s) per "
+                     f"pressure, {settings[s]['pulse_seconds']:.0f} s of summed pulse wall time.")
+    return "\n".join(lines) + "\n"

@@ -37,8 +37,11 @@ def test_report_has_means_with_errors_weighted_fits_and_verdicts(tmp_path):
     for name in ("ensemble.csv", "fits.json", "claims.json", "fig4-p-speed.png", "fig5-s-speed.png",
                  "fig7-speed-vs-stable.png"):
         assert (tmp_path / name).stat().st_size > 100, name
-    table = claims_markdown({"frictionless": result["claims"], "mindlin": result["claims"]}, 12.0)
+    written = json.loads((tmp_path / "claims.json").read_text())
+    assert written["n_pulses"] == len(member_rows()) and written["n_members"] == 2
+    table = claims_markdown({"frictionless": written, "mindlin": written})
     assert table.count("\n| ") == 4 and "**holds**" in table    # a row per claim
+    assert "24 pulses on 2 packing(s) per pressure" in table
 
 
 def test_bad_friction_setting_is_refused_before_any_pulse(tmp_path, no_runs):
@@ -53,9 +56,22 @@ def test_one_pulse_study_writes_its_setting_and_resumes(tmp_path, monkeypatch):
                    duration=3e-3, progress=False)
     first = study(tmp_path, **options)["frictionless"]
     assert len(first["rows"]) == 1 and first["rows"][0]["speed_below_top"] > 100   # reached the bins below the top
-    assert json.loads((tmp_path / "frictionless" / "claims.json").read_text())[3]["verdict"] == "not measured"
+    assert json.loads((tmp_path / "frictionless" / "claims.json").read_text())["claims"][3]["verdict"] == "not measured"
     sweep_module = importlib.import_module("jaxwave.sweep")
     monkeypatch.setattr(sweep_module, "pulses", lambda *a, **k: pytest.fail("a finished pulse ran again"))
     again = study(tmp_path, **options)["frictionless"]
     assert again["rows"][0]["wave_speed_fit"] == pytest.approx(first["rows"][0]["wave_speed_fit"], rel=1e-12)
     assert (tmp_path / "claims.md").exists()
+
+
+def test_each_amplitude_runs_its_duration_and_weak_ones_against_a_control(tmp_path, monkeypatch):
+    import importlib
+    calls = []
+
+    def record(columns, amplitudes, kinds, **options):
+        calls.append((tuple(amplitudes), options["duration"], options["subtract_control"]))
+        return []
+    monkeypatch.setattr(importlib.import_module("jaxwave.sweep"), "sweep", record)
+    monkeypatch.setattr(importlib.import_module("jaxwave.study"), "report", lambda rows, folder: {})
+    study(tmp_path, amplitudes=(1e-5, 5e-5, 1e-3, 1e-2), frictions=("frictionless",), progress=False)
+    assert calls == [((1e-5, 5e-5), 16e-3, True), ((1e-3,), 10e-3, False), ((1e-2,), 4e-3, False)]
