@@ -43,7 +43,7 @@ def measure(position, radius, precision, friction, steps, seed=0):
         out, _ = engine.chunk(state, mat, particles, n_records=steps // 4)
         jax.block_until_ready(out.position)
         best = min(best, time.perf_counter() - t0)
-    assert not bool(out.neighbors.did_overflow)
+    assert not bool(out.contacts.grains.did_overflow)
     return dict(n=len(radius), width=rows.idx.shape[1], path=neighbor_path(rows),
                 rate=len(radius) * steps / best, compile_s=compile_s - best)
 

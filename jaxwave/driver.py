@@ -57,7 +57,7 @@ def drive(init: Callable, chunk: Callable, grow: Callable, check: Callable, rows
             break
         reallocations += 1
         state = grow(state, state, grains, bodies)
-        rows = (state.neighbors, state.body_pairs)
+        rows = (state.contacts.grains, state.contacts.bodies)
     out = []
     for n_records in plan:
         while True:
@@ -78,9 +78,10 @@ def drive(init: Callable, chunk: Callable, grow: Callable, check: Callable, rows
 def run_failed(state):
     """() bool, traced: the rows overflowed or a grain was lost (the run's
     numbers are not to be used)."""
-    bad = jnp.any(state.neighbors.did_overflow) | (state.error[0] >= 0)
-    if state.body_pairs is not None:
-        bad = bad | jnp.any(state.body_pairs.overflow)
+    rows = state.contacts
+    bad = jnp.any(rows.grains.did_overflow) | (state.error[0] >= 0)
+    if rows.bodies is not None:
+        bad = bad | jnp.any(rows.bodies.overflow)
     return bad
 
 

@@ -26,6 +26,22 @@ from .scene import Scene
 from .space import column_space
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ContactMemory:
+    """The neighbour rows of a state and the Mindlin tangential
+    displacements (m) kept with them, None without friction: ``history``
+    (n_grains, K, 3) on the grain rows, ``wall_history`` (n_grains, 3),
+    ``body_history`` (M, K_b, 3) on the body rows (``bodies``: None without
+    rigid bodies)."""
+
+    grains: GrainRows
+    bodies: BodyPairs | None
+    history: jax.Array | None
+    wall_history: jax.Array | None
+    body_history: jax.Array | None
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class RowSpec:
     """How a scene's rows are built: reach (m), the jax-md neighbour
@@ -112,15 +128,14 @@ def start_rows(spec: RowSpec, position, radius, rows=None, capacity: int | None 
             None if bodies is None else spec.rebuild_bodies(bodies, position))
 
 
-def update_rows(spec: RowSpec, grains: GrainRows, bodies: BodyPairs | None, history, body_history, position,
-                radius, axis_name=None):
+def update_rows(spec: RowSpec, memory: ContactMemory, position, radius, axis_name=None) -> ContactMemory:
     """Rebuild the rows where something moved more than skin / 2 (inside a
-    step), carrying the contact histories (None without friction) over.
-    Returns ``(grains, bodies, history, body_history)``."""
-    n = spec.n_grains
-    new, rebuilt = update_grain_rows(grains, position[:n], radius[:n], spec.skin, spec.displacement, axis_name)
+    step), carrying the contact histories over."""
+    n, old, bodies = spec.n_grains, memory.grains, memory.bodies
+    grains, rebuilt = update_grain_rows(old, position[:n], radius[:n], spec.skin, spec.displacement, axis_name)
+    history, body_history = memory.history, memory.body_history
     if history is not None:
-        history = jax.lax.cond(rebuilt, lambda h: remap_history(grains.idx, new.idx, h, n), lambda h: h, history)
+        history = jax.lax.cond(rebuilt, lambda h: remap_history(old.idx, grains.idx, h, n), lambda h: h, history)
     if bodies is not None:
         new_bodies, rebuilt = update_body_pairs(bodies, spec.displacement, position[:n], position[n:],
                                                 spec.body_reach, spec.skin, axis_name)
@@ -128,13 +143,14 @@ def update_rows(spec: RowSpec, grains: GrainRows, bodies: BodyPairs | None, hist
             body_history = jax.lax.cond(rebuilt, lambda h: remap_history(bodies.idx, new_bodies.idx, h, n),
                                         lambda h: h, body_history)
         bodies = new_bodies
-    return new, bodies, history, body_history
+    return ContactMemory(grains, bodies, history, memory.wall_history, body_history)
 
 
 def overflowed(state) -> tuple[bool, bool]:
     """Did the grain rows / body rows of ``state`` overflow (in any member of a batch)?"""
-    grains = bool(np.any(np.asarray(state.neighbors.did_overflow)))
-    bodies = bool(np.any(np.asarray(state.body_pairs.overflow))) if state.body_pairs is not None else False
+    rows = state.contacts
+    grains = bool(np.any(np.asarray(rows.grains.did_overflow)))
+    bodies = bool(np.any(np.asarray(rows.bodies.overflow))) if rows.bodies is not None else False
     return grains, bodies
 
 
@@ -147,9 +163,9 @@ def grow(spec: RowSpec, state, overflowed_state, radius, grains: bool, bodies: b
     """``state`` with larger rows where they overflowed (histories carried
     over): sized for the denser of ``state`` and ``overflowed_state`` (where
     the chunk from ``state`` ran out of room)."""
-    changes, n = {}, spec.n_grains
+    changes, n, memory = {}, spec.n_grains, state.contacts
     if grains:
-        old = state.neighbors
+        old = memory.grains
         width = _wider(old.idx.shape[1])
         finite = bool(np.all(np.isfinite(np.asarray(overflowed_state.position))))
         where = overflowed_state.position if finite else state.position
@@ -157,16 +173,16 @@ def grow(spec: RowSpec, state, overflowed_state, radius, grains: bool, bodies: b
         rows = rebuild_grain_rows(template, state.position[:n], radius[:n], spec.skin, spec.displacement)
         if bool(rows.did_overflow):       # denser at the start than where it overflowed
             rows = allocate_grains(spec, state.position, radius, capacity=width, extra=width)
-        changes["neighbors"] = rows
-        if state.history is not None:
-            changes["history"] = remap_history(old.idx, rows.idx, state.history, n)
+        changes["grains"] = rows
+        if memory.history is not None:
+            changes["history"] = remap_history(old.idx, rows.idx, memory.history, n)
     if bodies:
-        old = state.body_pairs
+        old = memory.bodies
         pairs = allocate_bodies(spec, state.position, pool=2 * old.pool, width=2 * old.idx.shape[1])
-        changes["body_pairs"] = pairs
-        if state.body_history is not None:
-            changes["body_history"] = remap_history(old.idx, pairs.idx, state.body_history, n)
-    return dataclasses.replace(state, **changes)
+        changes["bodies"] = pairs
+        if memory.body_history is not None:
+            changes["body_history"] = remap_history(old.idx, pairs.idx, memory.body_history, n)
+    return dataclasses.replace(state, contacts=dataclasses.replace(memory, **changes))
 
 
 def start_batch_rows(spec: RowSpec, position, radius):
@@ -183,22 +199,22 @@ def grow_batch(spec: RowSpec, state, overflowed_state, radius, grains: bool, bod
     """A batched ``state`` with its overflowing rows regrown (sized at the
     first member that overflowed, as :func:`grow`) and rebuilt at each
     member's positions, contact histories carried over."""
-    flags = np.asarray(overflowed_state.neighbors.did_overflow) if grains else np.zeros(1, bool)
+    flags = np.asarray(overflowed_state.contacts.grains.did_overflow) if grains else np.zeros(1, bool)
     first = int(np.argmax(flags)) if flags.any() else 0
-    changes, n = {}, spec.n_grains
+    changes, n, memory = {}, spec.n_grains, state.contacts
     remap = jax.vmap(lambda old, new, h: remap_history(old, new, h, n))
     if grains:
-        width = _wider(state.neighbors.idx.shape[-1])
+        width = _wider(memory.grains.idx.shape[-1])
         where = np.asarray(overflowed_state.position[first])
         where = where if np.all(np.isfinite(where)) else np.asarray(state.position[first])
         template = allocate_grains(spec, where, radius[first], capacity=width, extra=width)
-        changes["neighbors"] = spec.rebuild_grains_batch(template, state.position, radius)
-        if state.history is not None:
-            changes["history"] = remap(state.neighbors.idx, changes["neighbors"].idx, state.history)
+        changes["grains"] = spec.rebuild_grains_batch(template, state.position, radius)
+        if memory.history is not None:
+            changes["history"] = remap(memory.grains.idx, changes["grains"].idx, memory.history)
     if bodies:
-        old = state.body_pairs
+        old = memory.bodies
         template = allocate_bodies(spec, state.position[first], pool=2 * old.pool, width=2 * old.idx.shape[-1])
-        changes["body_pairs"] = spec.rebuild_bodies_batch(template, state.position)
-        if state.body_history is not None:
-            changes["body_history"] = remap(old.idx, changes["body_pairs"].idx, state.body_history)
-    return dataclasses.replace(state, **changes)
+        changes["bodies"] = spec.rebuild_bodies_batch(template, state.position)
+        if memory.body_history is not None:
+            changes["body_history"] = remap(old.idx, changes["bodies"].idx, memory.body_history)
+    return dataclasses.replace(state, contacts=dataclasses.replace(memory, **changes))

@@ -102,7 +102,7 @@ class RunResult:
         """The neighbour rows the run ended with, ``(grain rows, body rows or
         None)``: pass them as ``run(..., rows=)`` to start another run of the
         same structure with their shapes."""
-        return self.state.neighbors, self.state.body_pairs
+        return self.state.contacts.grains, self.state.contacts.bodies
 
 
 def check_timestep(scene: Scene, material: Material, dt: float, impact_speed: float | None = None):
@@ -289,7 +289,7 @@ def _result(engine: Engine, start: Scene, material: Material, state: State, reco
     result = RunResult(rec.time, rec.kinetic_energy, rec.rotational_energy, rec.pair_energy,
                        rec.wall_energy, rec.gravitational_energy, rec.wall_force, rec.body_force,
                        per_particle["position"], per_particle["velocity"], per_particle["angular_velocity"],
-                       rec.bins, scene, state, n_steps, wall, neighbor_path(state.neighbors), reallocations,
+                       rec.bins, scene, state, n_steps, wall, neighbor_path(state.contacts.grains), reallocations,
                        rec.max_strain)
     return dataclasses.replace(result, warnings=run_warnings(result, start, material, engine.dt))
 

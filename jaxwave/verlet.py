@@ -26,8 +26,7 @@ from .anchors import Drives
 from .fire import Fire
 from .layout import Layout, Particles, body_masses
 from .loads import ContactInputs
-from .neighbors import BodyPairs, GrainRows
-from .rows import RowSpec, update_rows
+from .rows import ContactMemory, RowSpec, update_rows
 from .space import column_space
 
 ERROR_NAN, ERROR_ESCAPED = 1, 2   # State.error kinds (0: none)
@@ -35,35 +34,58 @@ ERROR_NAN, ERROR_ESCAPED = 1, 2   # State.error kinds (0: none)
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
+class Rotation:
+    """Grain spin, frictional scenes only: ``angular_velocity`` (N, 3) rad/s
+    and ``torque`` (N, 3) N m."""
+
+    angular_velocity: jax.Array
+    torque: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Bodies:
+    """The rigid bodies: ``offset`` (B, 3) m, each body's displacement from
+    its start; ``velocity`` (B, 3) m/s; ``force`` (B, 3) N, the total on each."""
+
+    offset: jax.Array
+    velocity: jax.Array
+    force: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class State:
     """Everything that evolves, in the engine's internal particle order.
 
-    position, velocity, force: (N, 3) m, m/s, N. angular_velocity, torque:
-    (N, 3) rad/s, N m (None without friction). history: (n_grains, K, 3) and
-    wall_history (n_grains, 3), body_history (M, K_b, 3): Mindlin
-    displacements, m (None without friction). body_offset, body_velocity:
-    (B, 3) displacement of each rigid body from its start and its velocity;
-    body_force: (B, 3) total force on each body, N. fire: (2,) FIRE state
-    (None without minimisation). step: steps taken. error: (3,) int32
-    ``[first bad step or -1, particle, kind]``.
+    position, velocity, force: (N, 3) m, m/s, N. rotation: :class:`Rotation`
+    (None without friction). bodies: :class:`Bodies`. contacts: the
+    neighbour rows and Mindlin histories (:class:`jaxwave.rows.ContactMemory`).
+    fire: (2,) FIRE state (None without minimisation). step: steps taken.
+    error: (3,) int32 ``[first bad step or -1, particle, kind]``.
     """
 
     position: jax.Array
     velocity: jax.Array
     force: jax.Array
-    angular_velocity: jax.Array | None
-    torque: jax.Array | None
-    history: jax.Array | None
-    wall_history: jax.Array | None
-    body_history: jax.Array | None
-    body_offset: jax.Array
-    body_velocity: jax.Array
-    body_force: jax.Array
-    neighbors: GrainRows
-    body_pairs: BodyPairs | None
+    rotation: Rotation | None
+    bodies: Bodies
+    contacts: ContactMemory
     fire: jax.Array | None
     step: jax.Array
     error: jax.Array
+
+    @property
+    def angular_velocity(self):
+        """(N, 3) rad/s, or None without friction."""
+        return None if self.rotation is None else self.rotation.angular_velocity
+
+
+def contact_inputs(position, velocity, omega, memory: ContactMemory) -> ContactInputs:
+    """What the force function reads of a state: positions, velocities (at
+    the half step), spins and the rows with their histories."""
+    return ContactInputs(position, velocity, omega, memory.history, memory.wall_history, memory.body_history,
+                         memory.grains, None if memory.bodies is None else memory.bodies.idx)
 
 
 def domain_error(layout: Layout, error, position, step):
@@ -108,13 +130,12 @@ def verlet(layout: Layout, forces, drives: Drives, rows: RowSpec, dt: float, ste
             wall_history = jnp.zeros((terms.n_grains, 3), dtype)
             if terms.n_bodies:
                 body_history = jnp.zeros(body_rows.idx.shape + (3,), dtype)
-        c, f, body_f = forces(material, p, m, ContactInputs(
-            position, velocity, omega, history, wall_history, body_history, grain_rows,
-            body_rows.idx if terms.n_bodies else None), True)
-        # Contacts start with no tangential history: do not keep the increment.
+        # Contacts start with no tangential history: the increment is not kept.
+        memory = ContactMemory(grain_rows, body_rows, history, wall_history, body_history)
+        c, f, body_f = forces(material, p, m, contact_inputs(position, velocity, omega, memory), True)
         c = c._replace(history=history, wall_history=wall_history, body_history=body_history)
-        state = State(position, velocity, f, omega, c.torque, history, wall_history, body_history, body_offset,
-                      body_velocity, body_f + drives.body_load(zero), grain_rows, body_rows,
+        state = State(position, velocity, f, None if omega is None else Rotation(omega, c.torque),
+                      Bodies(body_offset, body_velocity, body_f + drives.body_load(zero)), memory,
                       None if steer is None else steer.init(), jnp.zeros((), jnp.int32),
                       jnp.asarray([-1, 0, 0], jnp.int32))
         return state, c
@@ -127,17 +148,14 @@ def verlet(layout: Layout, forces, drives: Drives, rows: RowSpec, dt: float, ste
         position = shift(state.position, v_half * dt)
         omega = None
         if terms.frictional:
-            omega = drives.hold_spin(p, state.angular_velocity + (0.5 * dt) * state.torque / inertia[:, None], t)
-        body_v_half = body_kick(state.body_velocity, state.body_force, mb)
-        body_offset = state.body_offset + slab_mask * body_v_half * dt
+            spin = state.rotation
+            omega = drives.hold_spin(p, spin.angular_velocity + (0.5 * dt) * spin.torque / inertia[:, None], t)
+        body_v_half = body_kick(state.bodies.velocity, state.bodies.force, mb)
+        body_offset = state.bodies.offset + slab_mask * body_v_half * dt
         position, v_half = drives.place(p, position, v_half, body_offset, body_v_half, t)
 
-        grain_rows, body_rows, history, body_history = update_rows(
-            rows, state.neighbors, state.body_pairs, state.history, state.body_history, position, p.radius,
-            axis_name)
-        c, f, body_f = forces(material, p, m, ContactInputs(
-            position, v_half, omega, history, state.wall_history, body_history, grain_rows,
-            body_rows.idx if terms.n_bodies else None), with_energy)
+        memory = update_rows(rows, state.contacts, position, p.radius, axis_name)
+        c, f, body_f = forces(material, p, m, contact_inputs(position, v_half, omega, memory), with_energy)
         body_f = body_f + drives.body_load(t)
         velocity = v_half + (0.5 * dt) * f / m[:, None]
         body_velocity = body_kick(body_v_half, body_f, mb)
@@ -145,13 +163,13 @@ def verlet(layout: Layout, forces, drives: Drives, rows: RowSpec, dt: float, ste
         if steer is not None:
             velocity, body_velocity, fire = steer.steer(state.fire, velocity, f, body_velocity, body_f, m, mb)
         position, velocity = drives.place(p, position, velocity, body_offset, body_velocity, t)
-        torque = None
+        rotation = None
         if terms.frictional:
-            omega = drives.hold_spin(p, omega + (0.5 * dt) * c.torque / inertia[:, None], t)
-            torque = c.torque
-        new = State(position, velocity, f, omega, torque, c.history, c.wall_history, c.body_history, body_offset,
-                    body_velocity, body_f, grain_rows, body_rows, fire, state.step + 1,
-                    domain_error(layout, state.error, position, state.step + 1))
+            rotation = Rotation(drives.hold_spin(p, omega + (0.5 * dt) * c.torque / inertia[:, None], t), c.torque)
+        memory = dataclasses.replace(memory, history=c.history, wall_history=c.wall_history,
+                                     body_history=c.body_history)
+        new = State(position, velocity, f, rotation, Bodies(body_offset, body_velocity, body_f), memory, fire,
+                    state.step + 1, domain_error(layout, state.error, position, state.step + 1))
         return new, c
 
     return init_fn, step_fn

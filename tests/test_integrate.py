@@ -50,8 +50,8 @@ def test_frictionless_scene_compiles_no_rotation_or_history(material):
     pos, rad, vel = _gas()
     res = jw.run(jw.Scene(pos, rad, vel, lateral_width=0.12), material, 1e-6, 10)
     st = res.state
-    assert st.angular_velocity is None and st.torque is None
-    assert st.history is None and st.wall_history is None and st.body_history is None
+    assert st.rotation is None and st.contacts.history is None
+    assert st.contacts.wall_history is None and st.contacts.body_history is None
     assert np.all(res.rotational_energy == 0)
 
 
