@@ -4,19 +4,23 @@ The targets are the mean speeds, with their standard errors, of P pulses
 on one set of packings of a shipped ensemble (``--targets``, members at the
 true material: LL chondrite, E = 2.1e10 Pa, and mu = 0.5 for the friction
 part). The inversion runs on a different set (``--fit``), starting from
-E = 5e9 Pa (and mu = 0.2), with ``inverse.invert_material``: L-BFGS through
-the simulator on the ensemble mean. Each residual is over the standard
+E = ``--start-e`` (default 1e10 Pa, half the truth) and mu = 0.2, with
+``inverse.invert_material``: L-BFGS through the simulator on the ensemble
+mean. Each residual is over the standard
 error of the difference (the targets' and the fitted ensemble mean's), so
 the reported 1-sigma includes the packing-to-packing scatter of both sets.
 The question is whether the truth lies within it. Arrivals are the rise
 through half each bin's peak energy (``--arrival rise``), whose derivative
 follows the trend of the speed (docs/validation.md).
 
-``--depth`` keeps only the top of each column (lowered onto the wall), and
-the speed is fitted over the bins the pulse reaches within ``--duration``.
+``--depth`` keeps only the top of each column (lowered onto the wall). The
+speed is fitted over the listed ``--bins`` (numbered from 1 at the wall),
+the same bins for the targets and at every material tried, so that no bin
+enters or leaves the measurement as the material changes; ``--duration``
+must let the pulse reach them from the start value too.
 
     python examples/invert_youngs_modulus.py [--ensemble seed-1000Pa] [--targets 0,1] [--fit 2,3]
-        [--depth 0.4] [--amplitudes 5e-4,1e-3,2e-3] [--json FILE]
+        [--depth 0.3] [--amplitudes 1e-3] [--bins 4,5,6,7,8] [--json FILE]
 """
 
 from __future__ import annotations
@@ -33,15 +37,15 @@ from jaxwave.differentiable import wave_speed_fn
 from jaxwave.ensemble import mean_and_error
 
 TRUE = {"youngs_modulus": 2.1e10, "friction": 0.5}
-START = {"youngs_modulus": 5e9, "friction": 0.2}
+START = {"youngs_modulus": 1e10, "friction": 0.2}
 
 
-def targets_on(members, material, amplitudes, options) -> list[dict]:
+def targets_on(members, material, amplitudes, bins, options) -> list[dict]:
     """Mean fitted speed (the same measurement the inversion simulates) and
     its standard error over ``members``, of each pulse."""
     targets = []
     for a in amplitudes:
-        speeds = [float(wave_speed_fn(m, "P", a, bins="fit", material=material, **options)(material))
+        speeds = [float(wave_speed_fn(m, "P", a, bins=bins, material=material, **options)(material))
                   for m in members]   # built at ``material``: its model terms (friction) are the program's
         mean, error, _ = mean_and_error(speeds)
         targets.append(dict(kind="P", amplitude=a, wave_speed=mean, wave_speed_error=error, members=speeds))
@@ -50,14 +54,14 @@ def targets_on(members, material, amplitudes, options) -> list[dict]:
     return targets
 
 
-def recover(name, target_set, fit_set, truth, amplitudes, options, steps) -> dict:
-    """Targets on ``target_set`` at ``truth``; ``name`` inverted on ``fit_set`` from START."""
+def recover(name, target_set, fit_set, truth, start, amplitudes, bins, options, steps) -> dict:
+    """Targets on ``target_set`` at ``truth``; ``name`` inverted on ``fit_set`` from ``start``."""
     print(f"\n{name}: targets on members {target_set['label']} at {name} = {TRUE[name]:g}")
-    targets = targets_on(target_set["columns"], truth, amplitudes, options)
-    initial = dataclasses.replace(truth, **{name: START[name]})
-    print(f"inverted on members {fit_set['label']} from {name} = {START[name]:g}:")
+    targets = targets_on(target_set["columns"], truth, amplitudes, bins, options)
+    initial = dataclasses.replace(truth, **{name: start})
+    print(f"inverted on members {fit_set['label']} from {name} = {start:g}:")
     result = invert_material(fit_set["columns"], [{k: v for k, v in t.items() if k != "members"} for t in targets],
-                             (name,), initial, bins="fit", steps=steps, **options)
+                             (name,), initial, bins=bins, steps=steps, **options)
     value, std = result.values[name], result.std[name]
     sigmas = abs(value - TRUE[name]) / std
     print(f"recovered {name} = {value:.5g} +- {std:.2g} (1 sigma): the truth {TRUE[name]:g} is {sigmas:.2f} sigma "
@@ -71,10 +75,12 @@ def main():
     parser.add_argument("--ensemble", default="seed-1000Pa")
     parser.add_argument("--targets", default="0,1", help="members that make the targets")
     parser.add_argument("--fit", default="2,3", help="members inverted on")
-    parser.add_argument("--depth", type=float, default=0.4, help="m of each column kept")
-    parser.add_argument("--amplitudes", default="5e-4,1e-3,2e-3", help="m, comma-separated")
-    parser.add_argument("--duration", type=float, default=8e-4, help="s")
-    parser.add_argument("--n-bins", type=int, default=16)
+    parser.add_argument("--depth", type=float, default=0.3, help="m of each column kept")
+    parser.add_argument("--amplitudes", default="1e-3", help="m, comma-separated")
+    parser.add_argument("--duration", type=float, default=1e-3, help="s")
+    parser.add_argument("--n-bins", type=int, default=10)
+    parser.add_argument("--bins", default="4,5,6,7,8", help="bins the speed is fitted over, or 'fit' (all reached)")
+    parser.add_argument("--start-e", type=float, default=START["youngs_modulus"], help="E to start from, Pa")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--only", choices=("youngs_modulus", "friction"), default=None)
     parser.add_argument("--arrival", choices=("soft", "rise", "rise-fixed"), default="rise",
@@ -89,15 +95,18 @@ def main():
     if set(args.targets.split(",")) & set(args.fit.split(",")):
         parser.error("--targets and --fit must be different packings")
     amplitudes = [float(a) for a in args.amplitudes.split(",")]
+    bins = "fit" if args.bins == "fit" else tuple(int(k) for k in args.bins.split(","))
     options = dict(duration=args.duration, n_bins=args.n_bins, arrival=args.arrival)
     base = members[0].material
     assert base.youngs_modulus == TRUE["youngs_modulus"]
     report = {"settings": vars(args)}
     if args.only in (None, "youngs_modulus"):
-        report["youngs_modulus"] = recover("youngs_modulus", *sets, base, amplitudes, options, args.steps)
+        report["youngs_modulus"] = recover("youngs_modulus", *sets, base, args.start_e, amplitudes, bins, options,
+                                           args.steps)
     if args.only in (None, "friction"):
         frictional = dataclasses.replace(base, friction=TRUE["friction"])
-        report["friction"] = recover("friction", *sets, frictional, amplitudes, options, args.steps)
+        report["friction"] = recover("friction", *sets, frictional, START["friction"], amplitudes, bins, options,
+                                     args.steps)
     report["seconds"] = time.perf_counter() - start
     print(f"\nTotal {report['seconds']:.0f} s")
     if args.json:

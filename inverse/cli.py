@@ -21,7 +21,8 @@ def add_invert_command(sub):
     inv.add_argument("--params", default="E", help="comma-separated: E, nu, rho, mu, e (or Material field names)")
     inv.add_argument("--column", default=None, help="column of targets without one (shipped name or file)")
     inv.add_argument("--initial", default=None, help="start values, e.g. E=5e9,mu=0.3 (default: the column's)")
-    inv.add_argument("--bins", default="16,7", help="the speed's two bins, or 'fit'")
+    inv.add_argument("--bins", default="16,7",
+                     help="the speed's bins (two: between them; more: a fit over them), or 'fit'")
     inv.add_argument("--steps", type=positive(int), default=30)
     inv.add_argument("--noise", type=positive(float), default=None, help="relative 1-sigma of the targets")
     inv.add_argument("--duration", type=positive(float), default=4e-3, help="s")
@@ -45,8 +46,9 @@ def invert_command(args):
     targets = read_targets(args.targets, args.column)
     column = args.column or targets[0].column
     bins = "fit" if args.bins == "fit" else tuple(int(b) for b in args.bins.split(","))
-    if bins != "fit" and not all(1 <= b <= args.n_bins for b in bins):
-        raise ValueError(f"bins must be two bin numbers in 1..{args.n_bins} (--n-bins) or 'fit', got {args.bins}")
+    if bins != "fit" and (len(bins) < 2 or not all(1 <= b <= args.n_bins for b in bins)):
+        raise ValueError(f"bins must be two or more bin numbers in 1..{args.n_bins} (--n-bins) or 'fit', "
+                         f"got {args.bins}")
     result = invert_material(column, targets, tuple(args.params.split(",")), _initial_material(column, args.initial),
                              steps=args.steps, bins=bins, noise=args.noise, progress=args.json != "-",
                              duration=args.duration, dt=args.dt, n_bins=args.n_bins)

@@ -365,7 +365,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         the standard error of the difference (the target's and the simulated
         ensemble mean's), so ``std`` includes the packing-to-packing scatter
         on both sides, inflated by sqrt(chi2 / dof) when that exceeds 1.
-      bins: the speed's bins (two, numbered from 1) or "fit".
+      bins: the speed's bins, numbered from 1 (two: between them; more: a fit over them), or "fit".
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
     """
     names, targets, initial = _checked(column, targets, params, initial, noise)

@@ -40,7 +40,7 @@ from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .rows import start_rows
 from .simulate import _particles, bin_options
-from .wavespeed import FRONT_LEVEL, arrival_times, rise_times, speed_between, speed_fit
+from .wavespeed import FRONT_LEVEL, arrival_times, rise_times, speed_over
 
 ARRIVALS = ("soft", "rise", "rise-fixed")
 
@@ -67,6 +67,7 @@ class DifferentiablePulse:
     n_chunks: int
     records_per_chunk: int
     arrival: str = "soft"
+    reference_reached: np.ndarray | None = None   # (n_bins,) bool: the bins the reference reached (its rises)
 
     @property
     def time(self) -> np.ndarray:
@@ -116,24 +117,14 @@ class DifferentiablePulse:
             t = arrival_times(time, ke, self.arrival)
         return jnp.where(failed, jnp.nan, t)
 
-    @property
-    def reference_reached(self) -> np.ndarray:
-        """One bool per bin: whether the forward run at the construction material reached it (by its rise)."""
-        return np.isfinite(self.reference.arrival_times("rise"))
-
     def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
-        """m/s between ``bins`` (numbered from 1), or over all reached bins
-        with ``bins="fit"``."""
+        """m/s over ``bins`` (:func:`jaxwave.wavespeed.speed_over`: two bin
+        numbers, more, or "fit")."""
         return self.speed_of(self.arrival_times(material, amplitude, frequency, axis_name), bins)
 
     def speed_of(self, arrivals, bins=(16, 7)):
-        """m/s of ``arrivals`` (n_bins,) between ``bins``, or fitted (``"fit"``)."""
-        height = self.reference.bed_height
-        if isinstance(bins, str):
-            if bins != "fit":
-                raise ValueError(f'bins must be two bin numbers or "fit", got {bins!r}')
-            return speed_fit(arrivals, height)
-        return speed_between(arrivals, height, bins)
+        """m/s of ``arrivals`` (n_bins,) over ``bins`` (as :meth:`wave_speed`)."""
+        return speed_over(arrivals, self.reference.bed_height, bins)
 
 
 def differentiable_pulse(column, kind: str | None = None, amplitude: float | None = None, *,
@@ -166,16 +157,17 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     rows, body_rows = start_rows(engine.rows, particles.reference, particles.radius, reference.run.rows)
     n_records = spec.n_steps // spec.record_every
     per_chunk = _records_per_chunk(n_records)
+    reached = np.isfinite(reference.arrival_times("rise"))   # here, outside any trace
     return DifferentiablePulse(spec.kind, reference, engine, particles, rows, body_rows, n_records // per_chunk,
-                               per_chunk, arrival)
+                               per_chunk, arrival, reached)
 
 
 def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = None, *, bins=(16, 7),
                   **pulse_options):
     """``f(material, amplitude=None, frequency=None) -> wave speed`` (m/s) of
     the pulse ``jaxwave.pulse(column, kind, amplitude, **pulse_options)``,
-    pure and traceable (see the module docstring); ``bins``: two bins
-    (numbered from 1) or "fit". ``amplitude`` m (m/s for a compression) and
+    pure and traceable (see the module docstring); ``bins``: as
+    :func:`jaxwave.wavespeed.speed_over` (two bin numbers, more, or "fit"). ``amplitude`` m (m/s for a compression) and
     ``frequency`` Hz override the drive's. ``f.program`` is the
     :class:`DifferentiablePulse`.
 

@@ -31,6 +31,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 METHODS = ("peak", "soft", "front", "rise")
 THRESHOLD = 1e-3        # a bin whose peak energy is below this x the largest bin's is not reached
@@ -134,6 +135,26 @@ def speed_between(arrivals, height: float, bins=(16, 7)):
     if a == b:
         raise ValueError(f"bins must differ, got {bins}")
     return abs(a - b) * (height / n_bins) / jnp.abs(arrivals[b - 1] - arrivals[a - 1])
+
+
+def speed_over(arrivals, height: float, bins="fit"):
+    """Wave speed (m/s) of the arrival times (n_bins,): ``"fit"``, the fit
+    over every reached bin; two bin numbers (from 1), the speed between
+    them; three or more, the fit over exactly those bins (NaN if fewer
+    than 3 of them were reached)."""
+    if isinstance(bins, str):
+        if bins != "fit":
+            raise ValueError(f'bins must be bin numbers or "fit", got {bins!r}')
+        return speed_fit(arrivals, height)
+    bins = tuple(int(k) for k in bins)
+    if len(bins) == 2:
+        return speed_between(arrivals, height, bins)
+    n_bins = arrivals.shape[0]
+    if len(bins) < 2 or len(set(bins)) != len(bins) or not all(1 <= k <= n_bins for k in bins):
+        raise ValueError(f"bins must be two or more different bin numbers in 1..{n_bins}, got {bins}")
+    listed = np.zeros(n_bins, bool)
+    listed[np.asarray(bins) - 1] = True
+    return speed_fit(jnp.where(listed, arrivals, jnp.nan), height)
 
 
 def speed_fit(arrivals, height: float):

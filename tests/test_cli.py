@@ -37,8 +37,8 @@ def test_library_errors_name_the_option(capsys, no_runs, tmp_path):
     table = tmp_path / "targets.csv"
     table.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,1e-3,200\n")
     err = error_of(["invert", str(table), "--n-bins", "5"], capsys)
-    assert err == ("jaxwave invert: error: argument --bins: bins must be two bin numbers in 1..5 (--n-bins) or "
-                   "'fit', got 16,7")
+    assert err == ("jaxwave invert: error: argument --bins: bins must be two or more bin numbers in 1..5 "
+                   "(--n-bins) or 'fit', got 16,7")
 
 
 def test_unwritable_outputs_fail_before_the_run(capsys, no_runs, tmp_path):

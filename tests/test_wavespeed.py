@@ -68,3 +68,16 @@ def test_bad_arguments():
         arrival_times(time, energy, "median")
     with pytest.raises(ValueError, match="numbered 1..25"):
         speed_between(arrival_times(time, energy), 1.8, (26, 7))
+
+
+def test_speed_over_listed_bins_fits_only_those():
+    import jax.numpy as jnp
+    from jaxwave.wavespeed import speed_over
+    height, n = 1.0, 10
+    t = (n - 0.5 - np.arange(n)) * (height / n) / 200.0       # 200 m/s from the top down
+    t[[0, 1]] = [5.0, 9.0]                                    # two bins far off the line
+    assert float(speed_over(jnp.asarray(t), height, (3, 4, 5, 6, 7))) == pytest.approx(200.0, rel=1e-12)
+    assert float(speed_over(jnp.asarray(t), height, (9, 3))) == pytest.approx(200.0, rel=1e-12)
+    assert abs(float(speed_over(jnp.asarray(t), height, "fit")) - 200.0) > 1.0   # the off bins count
+    with pytest.raises(ValueError, match="bins must be two or more different bin numbers in 1..10"):
+        speed_over(jnp.asarray(t), height, (3, 3, 4))
