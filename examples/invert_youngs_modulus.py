@@ -19,7 +19,7 @@ the same bins for the targets and at every material tried, so that no bin
 enters or leaves the measurement as the material changes; ``--duration``
 must let the pulse reach them from the start value too.
 
-    python examples/invert_youngs_modulus.py [--ensemble seed-1000Pa] [--targets 0,1] [--fit 2,3]
+    python examples/invert_youngs_modulus.py [--ensemble seed-1000Pa] [--targets 0,1,2,3] [--fit 4,5,6]
         [--depth 0.3] [--amplitudes 1e-3] [--bins 4,5,6,7,8] [--json FILE]
 """
 
@@ -73,8 +73,8 @@ def recover(name, target_set, fit_set, truth, start, amplitudes, bins, options, 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ensemble", default="seed-1000Pa")
-    parser.add_argument("--targets", default="0,1", help="members that make the targets")
-    parser.add_argument("--fit", default="2,3", help="members inverted on")
+    parser.add_argument("--targets", default="0,1,2,3", help="members that make the targets")
+    parser.add_argument("--fit", default="4,5,6", help="members inverted on")
     parser.add_argument("--depth", type=float, default=0.3, help="m of each column kept")
     parser.add_argument("--amplitudes", default="1e-3", help="m, comma-separated")
     parser.add_argument("--duration", type=float, default=1e-3, help="s")
