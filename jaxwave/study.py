@@ -159,7 +159,8 @@ def claims_markdown(settings: dict) -> str:
     labels = list(settings)
     lines = ["| claim | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for i, first in enumerate(settings[labels[0]]["claims"]):
-        cells = [f"**{settings[s]['claims'][i]['verdict']}**: {settings[s]['claims'][i]['numbers']}" for s in labels]
+        cells = [f"**{settings[s]['claims'][i]['verdict']}**: {settings[s]['claims'][i]['numbers']}"
+                 .replace("|", "\\|") for s in labels]   # |v_y| is not a cell border
         lines.append(f"| {i + 1}. {first['claim']} | " + " | ".join(cells) + " |")
     lines.append("")
     for s in labels:

@@ -42,6 +42,7 @@ def test_report_has_means_with_errors_weighted_fits_and_verdicts(tmp_path):
     table = claims_markdown({"frictionless": written, "mindlin": written})
     assert table.count("\n| ") == 4 and "**holds**" in table    # a row per claim
     assert "24 pulses on 2 packing(s) per pressure" in table
+    assert all(line.count(" | ") == 2 for line in table.splitlines() if line.startswith("| ")), table  # |v| escaped
 
 
 def test_bad_friction_setting_is_refused_before_any_pulse(tmp_path, no_runs):
