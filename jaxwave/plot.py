@@ -87,7 +87,7 @@ def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_
     """Paper Figs. 4 (P) and 5 (S): wave speed against confining pressure, one
     series per amplitude; error bars where the rows carry ``<key>_error``
     (ensemble tables: the standard error of the mean over packings)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = plt.subplots(figsize=(7.6, 4.4))
     for amplitude, (p, v, err) in _series(rows, kind, key).items():
         ax.errorbar(p, v, yerr=err if err.any() else None, fmt="o-", capsize=3, label=f"A = {amplitude * 1e3:g} mm")
     ax.set_xscale("log")
@@ -95,7 +95,7 @@ def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_
     ax.set_ylabel(f"{kind}-wave speed (m/s)")
     ax.set_title(f"{kind} pulses: speed vs confining pressure")
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))   # beside the curves, not on them
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
