@@ -35,7 +35,7 @@ from jax_md import minimize, partition
 
 import jaxwave as jw
 from jaxwave.material import Material, effective_modulus, hertz_collision_time
-from jaxwave.packing import random_packing
+from jaxwave.packing import fire_steps, random_packing
 from jaxwave.scene import Scene
 from jaxwave.space import column_space
 
@@ -110,13 +110,7 @@ def relax_jax_md(position, radius, material, dt, dt_max, residual, tolerance, ma
                                               dt_max=dt_max * dt)
     mass = jnp.asarray(4.0 / 3.0 * np.pi * radius**3 * material.density)[:, None]
 
-    @jax.jit
-    def chunk(state, neighbor):
-        def body(carry, _):
-            s, nb = carry
-            nb = nb.update(s.position)
-            return (apply_fn(s, neighbor=nb), nb), None
-        return jax.lax.scan(body, (state, neighbor), None, length=CHUNK)[0]
+    chunk = jax.jit(fire_steps(apply_fn, CHUNK))
 
     start, steps, log = time.perf_counter(), 0, []
     x = jnp.asarray(position)

@@ -60,14 +60,11 @@ def random_packing(n: int, lateral_width: float = 0.15, radius_range=(0.01, 0.01
         return jnp.maximum(jnp.max(gap), jnp.max((r - x[:, 1]) / r))
 
     init_fn, apply_fn = minimize.fire_descent(energy, shift, dt_start=1e-3, dt_max=1e-2)
+    steps = fire_steps(apply_fn, 500)
 
     @jax.jit
     def relax(state, neighbor):
-        def body(carry, _):
-            s, nb = carry
-            nb = nb.update(s.position)
-            return (apply_fn(s, neighbor=nb), nb), None
-        (state, neighbor), _ = jax.lax.scan(body, (state, neighbor), None, length=500)
+        state, neighbor = steps(state, neighbor)
         return state, neighbor, worst(state.position, neighbor)
 
     x = jnp.asarray(position)
@@ -83,3 +80,16 @@ def random_packing(n: int, lateral_width: float = 0.15, radius_range=(0.01, 0.01
     else:
         raise RuntimeError(f"random_packing did not relax below {max_overlap} in {max_iterations} iterations")
     return np.asarray(state.position), radius
+
+
+def fire_steps(apply_fn, length: int):
+    """``steps(state, neighbor) -> (state, neighbor)``: ``length`` steps of a
+    jax-md minimiser's ``apply_fn``, the neighbour list updated before each
+    (traceable; the caller checks ``neighbor.did_buffer_overflow``)."""
+    def steps(state, neighbor):
+        def body(carry, _):
+            s, nb = carry
+            nb = nb.update(s.position)
+            return (apply_fn(s, neighbor=nb), nb), None
+        return jax.lax.scan(body, (state, neighbor), None, length=length)[0]
+    return steps

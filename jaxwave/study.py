@@ -66,9 +66,8 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
         (out / label).mkdir(parents=True, exist_ok=True)
         checks.writable_file(out / label / "sweep.csv", "--out")
     columns = [seed_name(p) for p in pressures]
-    results = {}
+    results, groups = {}, _amplitude_groups(amplitudes, duration, subtracted)
     for label in frictions:
-        groups = _amplitude_groups(amplitudes, duration, subtracted)
         results[label] = _one_setting(out / label, columns, groups, kinds, FRICTIONS[label], ensemble, progress,
                                       pulse_options)
     write_claims_table(out)
