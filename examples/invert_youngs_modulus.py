@@ -20,7 +20,12 @@ enters or leaves the measurement as the material changes; ``--duration``
 must let the pulse reach them from the start value too.
 
     python examples/invert_youngs_modulus.py [--ensemble seed-1000Pa] [--targets 0,1,2,3] [--fit 4,5,6]
-        [--depth 0.3] [--amplitudes 1e-3] [--bins 4,5,6,7,8] [--json FILE]
+        [--depth 0.3] [--amplitudes 1e-3] [--bins 4,5,6,7,8] [--coverage] [--json FILE]
+
+``--coverage`` runs no inversion: it measures the speed at the truth on
+every member and scores every split of the ensemble into as many targets
+and fit members (``inverse.coverage``), to first order where each
+inversion would land, in its own sigmas.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import json
 import time
 
 import jaxwave as jw
-from inverse import invert_material
+from inverse import coverage, invert_material
 from jaxwave.column import top_of
 from jaxwave.differentiable import wave_speed_fn
 from jaxwave.ensemble import mean_and_error
@@ -40,18 +45,40 @@ TRUE = {"youngs_modulus": 2.1e10, "friction": 0.5}
 START = {"youngs_modulus": 1e10, "friction": 0.2}
 
 
+def speeds_on(members, material, amplitude, bins, options) -> list[float]:
+    """The fitted speed (m/s) of each member at ``material``, measured as the inversion simulates it."""
+    return [float(wave_speed_fn(m, "P", amplitude, bins=bins, material=material, **options)(material))
+            for m in members]   # built at ``material``: its model terms (friction) are the program's
+
+
 def targets_on(members, material, amplitudes, bins, options) -> list[dict]:
-    """Mean fitted speed (the same measurement the inversion simulates) and
-    its standard error over ``members``, of each pulse."""
+    """Mean fitted speed and its standard error over ``members``, of each pulse."""
     targets = []
     for a in amplitudes:
-        speeds = [float(wave_speed_fn(m, "P", a, bins=bins, material=material, **options)(material))
-                  for m in members]   # built at ``material``: its model terms (friction) are the program's
+        speeds = speeds_on(members, material, a, bins, options)
         mean, error, _ = mean_and_error(speeds)
         targets.append(dict(kind="P", amplitude=a, wave_speed=mean, wave_speed_error=error, members=speeds))
         print(f"  target {a * 1e3:g} mm: v = {mean:.2f} +- {error:.2f} m/s "
               f"(members {', '.join(f'{v:.2f}' for v in speeds)})", flush=True)
     return targets
+
+
+def calibration(members, material, amplitude, bins, options, targets, fit) -> dict:
+    """Speeds at the truth on every member, and the first-order sigmas of every
+    split into as many targets and fit members as ``targets`` and ``fit``
+    (:func:`inverse.coverage`)."""
+    speeds = speeds_on(members, material, amplitude, bins, options)
+    result = coverage(speeds, len(targets), len(fit))
+    mean, error, _ = mean_and_error(speeds)
+    spread = error * len(speeds) ** 0.5
+    print(f"speeds at the truth: {', '.join(f'{v:.1f}' for v in speeds)} m/s; mean {mean:.1f}, "
+          f"sd {spread:.1f} ({100 * spread / mean:.2f} %)")
+    print(f"{len(result.splits)} splits into {len(targets)} targets and {len(fit)} fit members: "
+          f"{100 * result.within(1):.0f} % within 1 sigma, {100 * result.within(2):.0f} % within 2 sigma "
+          f"(calibrated: 68 %, 95 %); this split ({','.join(map(str, targets))} | {','.join(map(str, fit))}): "
+          f"{result.of(targets, fit):.2f} sigma")
+    return {"speeds": speeds, "sd_percent": 100 * spread / mean, "within_1": result.within(1),
+            "within_2": result.within(2), "split_sigmas": result.of(targets, fit), "n_splits": len(result.splits)}
 
 
 def recover(name, target_set, fit_set, truth, start, amplitudes, bins, options, steps) -> dict:
@@ -70,6 +97,19 @@ def recover(name, target_set, fit_set, truth, start, amplitudes, bins, options, 
             "sigmas_from_truth": sigmas}
 
 
+def invert(args, sets, base, amplitudes, bins, options) -> dict:
+    """E, then mu (``--only`` one of them), recovered on the fit set."""
+    report = {}
+    if args.only in (None, "youngs_modulus"):
+        report["youngs_modulus"] = recover("youngs_modulus", *sets, base, args.start_e, amplitudes, bins, options,
+                                           args.steps)
+    if args.only in (None, "friction"):
+        frictional = dataclasses.replace(base, friction=TRUE["friction"])
+        report["friction"] = recover("friction", *sets, frictional, START["friction"], amplitudes, bins, options,
+                                     args.steps)
+    return report
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ensemble", default="seed-1000Pa")
@@ -86,6 +126,9 @@ def main():
     parser.add_argument("--arrival", choices=("soft", "rise", "rise-fixed"), default="rise",
                         help="bin arrivals: the soft peak, the rise through half the peak energy, or that rise "
                              "over the bins reached at the start")
+    parser.add_argument("--coverage", action="store_true",
+                        help="instead of inverting: the speed at the truth on every member, and how many splits "
+                             "of them into targets and fit would land within 1 and 2 sigma")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     start = time.perf_counter()
@@ -100,13 +143,12 @@ def main():
     base = members[0].material
     assert base.youngs_modulus == TRUE["youngs_modulus"]
     report = {"settings": vars(args)}
-    if args.only in (None, "youngs_modulus"):
-        report["youngs_modulus"] = recover("youngs_modulus", *sets, base, args.start_e, amplitudes, bins, options,
-                                           args.steps)
-    if args.only in (None, "friction"):
-        frictional = dataclasses.replace(base, friction=TRUE["friction"])
-        report["friction"] = recover("friction", *sets, frictional, START["friction"], amplitudes, bins, options,
-                                     args.steps)
+    if args.coverage:
+        report["coverage"] = calibration([top_of(m, args.depth) for m in members], base, amplitudes[0], bins,
+                                         options, *(tuple(int(k) for k in text.split(","))
+                                                    for text in (args.targets, args.fit)))
+    else:
+        report.update(invert(args, sets, base, amplitudes, bins, options))
     report["seconds"] = time.perf_counter() - start
     print(f"\nTotal {report['seconds']:.0f} s")
     if args.json:
