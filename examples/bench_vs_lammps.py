@@ -13,8 +13,11 @@ next runs; each case is timed ``--repeat`` times, interleaved, best kept.
 Then, in jaxwave only:
 - a batch of 8 pulses of one kind (8 amplitudes): the batched program
   against the same 8 pulses one by one (throughput ratio);
-- the cost of a gradient: ``jax.grad`` of the fitted wave speed with
-  respect to the material, against the forward run of the same function.
+- the cost of a gradient of the fitted wave speed against the forward run
+  of the same function: ``jax.grad`` with respect to the whole material
+  (reverse mode), and with respect to ln E, the parameter the inversion
+  example fits, in reverse mode and in forward mode
+  (``jaxwave.differentiable.forward_gradient``, what ``invert_material`` uses).
 
     python examples/bench_vs_lammps.py [--quick] [--column seed-1000Pa] [--duration 4e-3] [--repeat 2]
 """
@@ -22,6 +25,7 @@ Then, in jaxwave only:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -29,10 +33,11 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxwave as jw
-from jaxwave.differentiable import wave_speed_fn
+from jaxwave.differentiable import forward_gradient, wave_speed_fn
 from jaxwave.pulse import pulses
 from jaxwave.wavespeed import arrival_times, speed_fit
 from jaxwave.lammps import run_pulse_deck
@@ -108,20 +113,27 @@ def batch_row(column, duration: float, repeat: int, size: int = 8):
     return best[True], best[False]
 
 
-def gradient_row(column, friction: float, duration: float, repeat: int):
-    """(forward s, gradient s) of the fitted wave speed as a function of the material."""
+def gradient_row(column, friction: float, duration: float, repeat: int) -> dict:
+    """Seconds of the forward run and of each gradient of the fitted wave speed."""
     material = bench_material(column, friction)
     f = wave_speed_fn(column, "P", AMPLITUDE, bins="fit", duration=duration, material=material)
-    forward, gradient = jax.jit(f), jax.jit(jax.grad(f))
-    jax.block_until_ready(forward(material))
-    jax.block_until_ready(gradient(material))
-    best = [np.inf, np.inf]
+
+    def of_log_e(z):   # the inversion's free parameter
+        return f(dataclasses.replace(material, youngs_modulus=jnp.exp(z[0])))
+
+    log_e = jnp.log(jnp.asarray([material.youngs_modulus]))
+    cases = {"forward": (jax.jit(f), material), "reverse, whole material": (jax.jit(jax.grad(f)), material),
+             "reverse, ln E": (jax.jit(jax.grad(of_log_e)), log_e),
+             "forward mode, ln E": (jax.jit(jax.grad(forward_gradient(of_log_e))), log_e)}
+    for fn, x in cases.values():
+        jax.block_until_ready(fn(x))
+    best = dict.fromkeys(cases, np.inf)
     for _ in range(repeat):
-        for k, fn in enumerate((forward, gradient)):
+        for name, (fn, x) in cases.items():
             start = time.perf_counter()
-            jax.block_until_ready(fn(material))
-            best[k] = min(best[k], time.perf_counter() - start)
-    return tuple(best)
+            jax.block_until_ready(fn(x))
+            best[name] = min(best[name], time.perf_counter() - start)
+    return best
 
 
 def main():
@@ -166,14 +178,17 @@ def main():
     if args.only in (None, "gradient"):
         print(f"\nGradient of the fitted wave speed w.r.t. the material, {args.gradient_duration * 1e3:g} ms "
               "damped pulse:")
-        print("| contacts | forward s | gradient s | gradient / forward |")
-        print("|---|---|---|---|")
+        print("| contacts | gradient | forward s | gradient s | gradient / forward |")
+        print("|---|---|---|---|---|")
         report["gradient"] = []
         for friction in (0.0, FRICTION):
-            forward, gradient = gradient_row(column, friction, args.gradient_duration, args.repeat)
+            seconds = gradient_row(column, friction, args.gradient_duration, args.repeat)
             contacts = "frictionless" if friction == 0 else f"Mindlin mu = {friction:g}"
-            print(f"| {contacts} | {forward:.2f} | {gradient:.2f} | {gradient / forward:.2f}x |", flush=True)
-            report["gradient"].append(dict(friction=friction, forward=forward, gradient=gradient))
+            for name, s in seconds.items():
+                if name != "forward":
+                    print(f"| {contacts} | {name} | {seconds['forward']:.2f} | {s:.2f} | "
+                          f"{s / seconds['forward']:.2f}x |", flush=True)
+            report["gradient"].append(dict(friction=friction, **seconds))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
 

@@ -9,7 +9,10 @@ either run did not reach,
 
 minimised with optax (L-BFGS by default) over unconstrained coordinates:
 ln theta for positive parameters, a logistic map onto the valid interval
-for Poisson's ratio and a restitution coefficient. Conditions on one column
+for Poisson's ratio and a restitution coefficient. The loss's gradient is
+taken in forward mode (:func:`jaxwave.differentiable.forward_gradient`: one
+tangent per fitted parameter), cheaper than reverse mode for the one or two
+parameters an inversion fits. Conditions on one column
 and of one kind run as one ``vmap``-batched program over their amplitudes,
 sharded over the local devices like :func:`jaxwave.sweep`.
 
@@ -36,7 +39,7 @@ import numpy as np
 import optax
 
 from jaxwave.column import Column
-from jaxwave.differentiable import differentiable_pulse
+from jaxwave.differentiable import differentiable_pulse, forward_gradient
 from jaxwave.drive import KINDS
 from jaxwave.material import Material
 from jaxwave.simulate import BATCH, shard_batch
@@ -372,6 +375,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     start = time.perf_counter()
     residuals = _residual_fn(_conditions(targets, initial, pulse_options), names, initial, bins)
 
+    @forward_gradient    # one jvp per parameter, cheaper than the reverse sweep for one or two
     def loss(z):
         return jnp.mean(residuals(z) ** 2)
 

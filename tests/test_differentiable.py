@@ -10,7 +10,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column
-from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
+from jaxwave.differentiable import arrival_times_fn, forward_gradient, wave_speed_fn
 from jaxwave.integrate import allocate_neighbors
 
 FIELDS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient")
@@ -60,6 +60,35 @@ def test_only_e_over_rho_matters():
     assert float(grad.youngs_modulus) > 0
     assert float(grad.youngs_modulus) * m.youngs_modulus == pytest.approx(-float(grad.density) * m.density,
                                                                           rel=1e-9)
+
+
+def test_forward_gradient_of_a_closed_form():
+    def f(z):
+        return jnp.sum(jnp.sin(z) * z**2) + z[0] * z[2]
+
+    z = jnp.asarray([0.3, -1.2, 2.0])
+    value, grad = jax.value_and_grad(forward_gradient(f))(z)
+    exact = np.cos(z) * z**2 + 2 * z * np.sin(z) + np.asarray([z[2], 0.0, z[0]])
+    assert float(value) == pytest.approx(float(f(z)), rel=1e-15)
+    np.testing.assert_allclose(grad, exact, rtol=1e-13)
+
+
+def test_forward_gradient_of_a_pulse_follows_the_scaling_law_and_finite_differences():
+    # the chain column of the test above, derivatives in ln E and ln rho by forward mode
+    column = chain_column(1000.0, n_layers=24)
+    f = wave_speed_fn(column, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
+    m = column.material
+
+    def of_logs(z):
+        return f(dataclasses.replace(m, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))
+
+    z = jnp.log(jnp.asarray([m.youngs_modulus, m.density]))
+    grad = np.asarray(jax.jit(jax.grad(forward_gradient(of_logs)))(z))
+    assert grad[0] > 0
+    assert grad[0] == pytest.approx(-grad[1], rel=1e-9)
+    forward, h = jax.jit(of_logs), 1e-5
+    difference = float(forward(z + jnp.asarray([h, 0.0])) - forward(z - jnp.asarray([h, 0.0]))) / (2 * h)
+    assert grad[0] == pytest.approx(difference, rel=1e-4)
 
 
 @pytest.mark.slow
