@@ -108,6 +108,17 @@ def step_travel(radius: float, speed: float, dt: float, source: str):
             "reduce dt or the speeds")
 
 
+def output_folder(path, name: str = "--out") -> Path:
+    """``path`` made (with its parents) as a folder to write into, or a
+    ValueError naming the argument ``name``."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"{name} {str(path)!r} cannot be made a folder: {err.strerror or err}") from err
+    return path
+
+
 def writable_file(path, name: str = "table") -> Path:
     """A file path the caller can append to (tried: opened for appending;
     a file created by the try is removed)."""

@@ -101,13 +101,13 @@ def _info(args):
 
 
 def _pulse(args):
-    from .checks import writable_file
+    from .checks import output_folder, writable_file
     from .pulse import pulse
     from .seeds import load_ensemble
     if args.json not in (None, "-"):
         writable_file(args.json, "--json")
     if args.plots:
-        Path(args.plots).mkdir(parents=True, exist_ok=True)
+        output_folder(args.plots, "--plots")
     column = _load(args) if args.ensemble is None else load_ensemble(args.column, args.ensemble or None)
     res = pulse(column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
                 dt=args.dt, record_every=args.record_every, n_periods=args.n_periods, precision=args.precision,
@@ -166,8 +166,9 @@ def _columns_at(pressures, out: Path) -> list:
 
 
 def _sweep(args):
+    from .checks import output_folder
     from .sweep import sweep
-    args.out.mkdir(parents=True, exist_ok=True)
+    output_folder(args.out)
     table = args.out / "sweep.csv"
     columns = _columns_at(args.pressures, args.out) if args.pressures else args.columns.split(",")
     rows = sweep(columns, args.amplitudes, args.kinds, table=table, batch_size=args.batch_size,
@@ -186,8 +187,9 @@ def _ensemble_size(args) -> bool | int:
 
 
 def _compression(args):
+    from .checks import output_folder
     from .compression import compression_study, report
-    args.out.mkdir(parents=True, exist_ok=True)
+    output_folder(args.out)
     rows = compression_study(args.columns.split(","), args.speeds,
                              table=args.out / "compression.csv", dt=args.dt, precision=args.precision)
     summary = report(rows, args.out)

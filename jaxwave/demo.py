@@ -86,9 +86,10 @@ def main(out: Path):
 
     from .compression import SPEEDS, compression_study, report
     from .plot import plot_energies, plot_envelopes, plot_speed_vs_confining, plot_speed_vs_stable
+    from .checks import output_folder
     from .sweep import COLUMNS, write_table
 
-    out.mkdir(parents=True, exist_ok=True)
+    output_folder(out)
     start = time.perf_counter()
     checks = [collision(v0)[0] for v0 in (0.1, 1.0, 10.0)]
     print("Hertz collision (d = 0.02 m, LL chondrite): duration / eq. (1) - 1 = "

@@ -63,7 +63,7 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
     if unknown:
         raise ValueError(f"frictions must be among {', '.join(FRICTIONS)}, got {unknown[0]!r}")
     for label in frictions:
-        (out / label).mkdir(parents=True, exist_ok=True)
+        checks.output_folder(out / label)
         checks.writable_file(out / label / "sweep.csv", "--out")
     columns = [seed_name(p) for p in pressures]
     results, groups = {}, _amplitude_groups(amplitudes, duration, subtracted)

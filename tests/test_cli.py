@@ -46,9 +46,13 @@ def test_unwritable_outputs_fail_before_the_run(capsys, no_runs, tmp_path):
     blocker.write_text("")
     err = error_of(["sweep", "--columns", "seed-1000Pa", "--amplitudes", "1e-5", "--out", str(blocker / "out")],
                    capsys)
-    assert err.startswith("jaxwave sweep: error: [Errno 20] Not a directory")
+    assert err == f"jaxwave sweep: error: --out '{blocker / 'out'}' cannot be made a folder: Not a directory"
     err = error_of(["pulse", "seed-1000Pa", "--json", str(tmp_path / "missing" / "out.json")], capsys)
     assert "--json" in err and "does not exist" in err
+    err = error_of(["pulse", "seed-1000Pa", "--plots", str(blocker / "plots")], capsys)
+    assert err == f"jaxwave pulse: error: --plots '{blocker / 'plots'}' cannot be made a folder: Not a directory"
+    err = error_of(["demo", "--out", str(blocker / "demo")], capsys)
+    assert "--out" in err and "cannot be made a folder" in err
 
 
 def test_negative_numbers_parse_as_values():
