@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import statistics
 import time
 
 import jaxwave as jw
@@ -69,8 +70,7 @@ def calibration(members, material, amplitude, bins, options, targets, fit) -> di
     (:func:`inverse.coverage`)."""
     speeds = speeds_on(members, material, amplitude, bins, options)
     result = coverage(speeds, len(targets), len(fit))
-    mean, error, _ = mean_and_error(speeds)
-    spread = error * len(speeds) ** 0.5
+    mean, spread = statistics.mean(speeds), statistics.stdev(speeds)
     print(f"speeds at the truth: {', '.join(f'{v:.1f}' for v in speeds)} m/s; mean {mean:.1f}, "
           f"sd {spread:.1f} ({100 * spread / mean:.2f} %)")
     print(f"{len(result.splits)} splits into {len(targets)} targets and {len(fit)} fit members: "

@@ -21,16 +21,18 @@ import math
 
 import numpy as np
 
+from jaxwave.ensemble import mean_and_error
+
 
 def split_sigmas(target_speeds, fit_speeds) -> float:
     """|mean(targets) - mean(fit)| over the standard error of the difference
     (each set's sample standard deviation over sqrt(n)); both sets need two
     or more finite speeds (m/s, any consistent unit)."""
-    t, f = (np.asarray(v, float) for v in (target_speeds, fit_speeds))
-    if min(len(t), len(f)) < 2 or not (np.all(np.isfinite(t)) and np.all(np.isfinite(f))):
+    sets = [np.asarray(v, float) for v in (target_speeds, fit_speeds)]
+    if any(len(v) < 2 or not np.all(np.isfinite(v)) for v in sets):
         raise ValueError("each set needs at least two finite speeds")
-    error = math.hypot(np.std(t, ddof=1) / math.sqrt(len(t)), np.std(f, ddof=1) / math.sqrt(len(f)))
-    return float(abs(t.mean() - f.mean()) / error)
+    (t, t_error, _), (f, f_error, _) = (mean_and_error(v) for v in sets)
+    return abs(t - f) / math.hypot(t_error, f_error)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -84,9 +84,9 @@ def main(out: Path):
     from .claims import claim_one_power_law, claim_p_equals_s, claim_s_becomes_p, claim_speed_vs_confining
     from .powerlaw import fit_power_law_by_kind
 
+    from .checks import output_folder
     from .compression import SPEEDS, compression_study, report
     from .plot import plot_energies, plot_envelopes, plot_speed_vs_confining, plot_speed_vs_stable
-    from .checks import output_folder
     from .sweep import COLUMNS, write_table
 
     output_folder(out)
