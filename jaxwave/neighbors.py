@@ -9,7 +9,8 @@ nearby grains per member, rebuilt when anything moved more than half a skin.
 
 jax-md uses its cell list only when every axis holds >= 3 cells; otherwise it
 silently falls back to an O(N^2) candidate search. :func:`neighbor_path` says
-which one a list is on.
+which one a list is on. jax-md is imported where a list is first built, not
+with jaxwave (importing it takes seconds, and input errors come before).
 """
 
 from __future__ import annotations
@@ -20,12 +21,12 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition
 
 
 def grain_neighbor_fns(displacement, box, cutoff: float, skin: float, capacity_multiplier: float):
     """jax-md Dense neighbour list of grains within ``cutoff`` (m; includes
     the skin), rebuilt when a grain has moved more than ``skin / 2``."""
+    from jax_md import partition
     return partition.neighbor_list(
         displacement, jnp.asarray(box), cutoff, dr_threshold=skin,
         capacity_multiplier=capacity_multiplier, format=partition.NeighborListFormat.Dense)
@@ -51,7 +52,7 @@ class GrainRows:
     """
 
     idx: jax.Array
-    neighbors: partition.NeighborList
+    neighbors: "jax_md.partition.NeighborList"
     overflow: jax.Array
     pair_slot: jax.Array
     slot_pair: jax.Array
@@ -158,6 +159,7 @@ def rebuild_grain_rows(template: GrainRows, position, radius, skin: float, displ
     """Rows for new positions with the widths and jax-md functions of
     ``template`` (so a jitted caller is not retraced): a forced jax-md
     rebuild, then compaction. Overflow is flagged as usual."""
+    from jax_md import partition
     stale = dataclasses.replace(template.neighbors, reference_position=position + 1e3,
                                 error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
     neighbors = stale.update(position)

@@ -1,7 +1,10 @@
 """The code's shape: jaxwave never imports inverse, its modules import each
-other without cycles, and no function is longer than the design allows."""
+other without cycles, no function is longer than the design allows, and
+importing jaxwave does not import jax-md."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -58,3 +61,10 @@ def test_no_function_is_longer_than_the_limit(package):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
             and node.end_lineno - node.lineno + 1 > LONGEST]
     assert long == []
+
+
+def test_importing_jaxwave_leaves_jax_md_for_the_first_run():
+    # jax-md takes seconds to import; the CLI's input errors and --help come before it
+    code = "import sys, jaxwave, jaxwave.cli; print('jax_md' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
