@@ -8,8 +8,11 @@ E = ``--start-e`` (default 1e10 Pa, half the truth) and mu = 0.2, with
 ``inverse.invert_material``: L-BFGS through the simulator on the ensemble
 mean. Each residual is over the standard
 error of the difference (the targets' and the fitted ensemble mean's), so
-the reported 1-sigma includes the packing-to-packing scatter of both sets.
-The question is whether the truth lies within it. Arrivals are the rise
+the reported 1-sigma includes the packing-to-packing scatter of both sets;
+with a few packings a side it rests on a few degrees of freedom, and the
+95 % interval is the Student-t one at the Welch-Satterthwaite dof
+(``InversionResult.interval``). The question is whether the truth lies
+within it. Arrivals are the rise
 through half each bin's peak energy (``--arrival rise``), whose derivative
 follows the trend of the speed (docs/validation.md).
 
@@ -38,6 +41,7 @@ import time
 
 import jaxwave as jw
 from inverse import coverage, invert_material
+from inverse.calibration import t_interval
 from jaxwave.column import top_of
 from jaxwave.differentiable import wave_speed_fn
 from jaxwave.ensemble import mean_and_error
@@ -58,7 +62,8 @@ def targets_on(members, material, amplitudes, bins, options) -> list[dict]:
     for a in amplitudes:
         speeds = speeds_on(members, material, a, bins, options)
         mean, error, _ = mean_and_error(speeds)
-        targets.append(dict(kind="P", amplitude=a, wave_speed=mean, wave_speed_error=error, members=speeds))
+        targets.append(dict(kind="P", amplitude=a, wave_speed=mean, wave_speed_error=error, wave_speed_n=len(speeds),
+                            members=speeds))
         print(f"  target {a * 1e3:g} mm: v = {mean:.2f} +- {error:.2f} m/s "
               f"(members {', '.join(f'{v:.2f}' for v in speeds)})", flush=True)
     return targets
@@ -73,12 +78,17 @@ def calibration(members, material, amplitude, bins, options, targets, fit) -> di
     mean, spread = statistics.mean(speeds), statistics.stdev(speeds)
     print(f"speeds at the truth: {', '.join(f'{v:.1f}' for v in speeds)} m/s; mean {mean:.1f}, "
           f"sd {spread:.1f} ({100 * spread / mean:.2f} %)")
+    sigmas, dof = result.of(targets, fit)
     print(f"{len(result.splits)} splits into {len(targets)} targets and {len(fit)} fit members: "
           f"{100 * result.within(1):.0f} % within 1 sigma, {100 * result.within(2):.0f} % within 2 sigma "
-          f"(calibrated: 68 %, 95 %); this split ({','.join(map(str, targets))} | {','.join(map(str, fit))}): "
-          f"{result.of(targets, fit):.2f} sigma")
+          f"(normal law: 68 %, 95 %); {100 * result.within_interval(0.683):.0f} % and "
+          f"{100 * result.within_interval(0.95):.0f} % within their 68.3 % and 95 % Student-t intervals; "
+          f"this split ({','.join(map(str, targets))} | {','.join(map(str, fit))}): {sigmas:.2f} sigma at "
+          f"{dof:.1f} degrees of freedom (95 % interval: +- {t_interval(0.95, dof):.2f} sigma)")
     return {"speeds": speeds, "sd_percent": 100 * spread / mean, "within_1": result.within(1),
-            "within_2": result.within(2), "split_sigmas": result.of(targets, fit), "n_splits": len(result.splits)}
+            "within_2": result.within(2), "within_t68": result.within_interval(0.683),
+            "within_t95": result.within_interval(0.95), "split_sigmas": sigmas, "split_dof": dof,
+            "n_splits": len(result.splits)}
 
 
 def recover(name, target_set, fit_set, truth, start, amplitudes, bins, options, steps) -> dict:
@@ -89,12 +99,16 @@ def recover(name, target_set, fit_set, truth, start, amplitudes, bins, options, 
     print(f"inverted on members {fit_set['label']} from {name} = {start:g}:")
     result = invert_material(fit_set["columns"], [{k: v for k, v in t.items() if k != "members"} for t in targets],
                              (name,), initial, bins=bins, steps=steps, **options)
-    value, std = result.values[name], result.std[name]
+    value, std, dof = result.values[name], result.std[name], result.dof[name]
+    low, high = result.interval(0.95)[name]
     sigmas = abs(value - TRUE[name]) / std
-    print(f"recovered {name} = {value:.5g} +- {std:.2g} (1 sigma): the truth {TRUE[name]:g} is {sigmas:.2f} sigma "
-          f"away; {len(result.history)} steps, {result.evaluations} evaluations, {result.seconds:.0f} s")
-    return {"targets": targets, "inversion": result.to_dict(), "value": value, "std": std, "truth": TRUE[name],
-            "sigmas_from_truth": sigmas}
+    print(f"recovered {name} = {value:.5g} +- {std:.2g} (1 sigma, {dof:.1f} degrees of freedom; 95 % interval "
+          f"{low:.4g} .. {high:.4g}): the truth {TRUE[name]:g} is {sigmas:.2f} sigma away, "
+          f"{'inside' if low <= TRUE[name] <= high else 'outside'} the 95 % interval; {len(result.history)} steps, "
+          f"{result.evaluations} evaluations, {result.seconds:.0f} s")
+    return {"targets": targets, "inversion": result.to_dict(), "value": value, "std": std, "dof": dof,
+            "interval_95": [low, high], "truth": TRUE[name], "sigmas_from_truth": sigmas,
+            "inside_95": bool(low <= TRUE[name] <= high)}
 
 
 def invert(args, sets, base, amplitudes, bins, options) -> dict:

@@ -58,8 +58,11 @@ def invert_command(args):
         return
     if args.json:
         Path(args.json).write_text(text + "\n")
+    intervals = result.interval(0.95)
     for name, value in result.values.items():
         print(f"{name} = {value:.6g} (+- {100 * result.std_per_percent[name]:.3g} % per 1 % target noise"
-              + (f"; +- {result.std[name]:.3g} at the given noise" if math.isfinite(result.std[name]) else "") + ")")
+              + (f"; +- {result.std[name]:.3g} at the given noise, {result.dof[name]:.3g} degrees of freedom, "
+                 "95 % interval {:.6g} .. {:.6g}".format(*intervals[name]) if math.isfinite(result.std[name])
+                 else "") + ")")
     print(f"{'converged' if result.converged else 'not converged'} after {len(result.history)} steps, "
           f"{result.evaluations} evaluations, {result.seconds:.0f} s")

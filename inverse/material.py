@@ -23,6 +23,14 @@ targets, or else estimated from the residuals when there are more residuals
 than parameters. ``std_per_percent`` reports the 1-sigma relative error of
 each parameter per 1 % of target noise, which is meaningful even for
 noiseless targets.
+
+A standard error from a few packings is itself uncertain: with n packings
+it rests on n - 1 degrees of freedom. Each parameter's ``dof`` combines
+those of the targets' errors (``Target.wave_speed_n``) and of the simulated
+ensemble's scatter by Welch-Satterthwaite, weighted by how much each residual
+moves the parameter (the simulated parts of different targets on the same
+packings are taken as independent, which overstates the dof a little), and
+``InversionResult.interval`` gives the Student-t interval at that dof.
 """
 
 from __future__ import annotations
@@ -41,8 +49,11 @@ import optax
 from jaxwave.column import Column
 from jaxwave.differentiable import differentiable_pulse, forward_gradient
 from jaxwave.drive import KINDS
+from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material
 from jaxwave.simulate import BATCH, shard_batch
+
+from .calibration import t_interval
 
 ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "rho": "density", "mu": "friction",
            "damping": "damping_coefficient", "e": "damping_coefficient", "gamma_t": "tangential_damping"}
@@ -93,7 +104,9 @@ class Target:
     measured). ``column`` may be an ensemble (a list of columns): the
     simulated speed is then the members' mean. ``wave_speed_error``: the
     standard error of the measured speed, m/s (e.g. over the packings it was
-    measured on); see :func:`invert_material`."""
+    measured on), and ``wave_speed_n`` the number of packings behind it (its
+    n - 1 degrees of freedom; None: an error known exactly); see
+    :func:`invert_material`."""
 
     column: object
     kind: str
@@ -101,6 +114,7 @@ class Target:
     wave_speed: float | None = None
     arrival_times: np.ndarray | None = None
     wave_speed_error: float | None = None
+    wave_speed_n: int | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -118,12 +132,16 @@ class Target:
             raise ValueError(f"target wave_speed_error must be a positive number of m/s, got {self.wave_speed_error}")
         if self.wave_speed_error is not None and self.wave_speed is None:
             raise ValueError("a target's wave_speed_error needs its wave_speed")
+        if self.wave_speed_n is not None and not (self.wave_speed_error is not None
+                                                  and float(self.wave_speed_n).is_integer() and self.wave_speed_n >= 2):
+            raise ValueError(f"target wave_speed_n must be an integer >= 2 (the packings behind wave_speed_error) "
+                             f"and needs a wave_speed_error, got {self.wave_speed_n}")
 
 
 def read_targets(path, column=None) -> list[Target]:
     """Targets from a CSV with columns ``kind``, ``amplitude`` and
     ``wave_speed`` and/or ``arrival_times`` (space-separated s), optionally
-    ``wave_speed_error``, and ``column`` (or the ``column`` argument). A
+    ``wave_speed_error`` and ``wave_speed_n``, and ``column`` (or the ``column`` argument). A
     sweep table, or its ensemble table, is a valid file."""
     path = Path(path)
     if not path.is_file():
@@ -145,10 +163,12 @@ def read_targets(path, column=None) -> list[Target]:
             speed = row.get("wave_speed") or None
             times = row.get("arrival_times") or None
             error = row.get("wave_speed_error") or None
+            count = row.get("wave_speed_n") or None
             targets.append(Target(row.get("column") or column, row["kind"], float(row["amplitude"]),
                                   None if speed is None else float(speed),
                                   None if times is None else np.array([float(t) for t in times.split()]),
-                                  None if error is None else float(error)))
+                                  None if error is None else float(error),
+                                  None if error is None or count is None else int(float(count))))
         except (TypeError, ValueError) as error:
             raise ValueError(f"target file {path}, line {line}: {error}") from None
     return targets
@@ -159,6 +179,8 @@ class InversionResult:
     """The recovered ``material``; ``values`` {parameter: value}; ``std``
     {parameter: 1-sigma} (NaN without a noise level or spare residuals);
     ``std_per_percent`` {parameter: relative 1-sigma per 1 % target noise};
+    ``dof`` {parameter: degrees of freedom of its std} (inf: a given noise
+    level or exact target errors; see :meth:`interval`);
     ``history``: one dict per step (loss, parameter values, gradient norm);
     ``loss_history``; ``residuals`` at the end; ``evaluations`` of the loss
     and gradient; ``converged``; ``seconds``."""
@@ -167,6 +189,7 @@ class InversionResult:
     values: dict
     std: dict
     std_per_percent: dict
+    dof: dict
     history: list
     loss_history: list
     residuals: np.ndarray
@@ -174,12 +197,23 @@ class InversionResult:
     converged: bool
     seconds: float
 
+    def interval(self, level: float = 0.95) -> dict:
+        """{parameter: (low, high)}: value +- t sigma, the two-sided
+        Student-t interval of ``level`` at the parameter's ``dof`` (the normal
+        law when it is inf). With a few packings behind the targets' and the
+        simulated standard errors, these intervals, not +- 2 sigma, hold the
+        truth at the stated rate (``inverse.coverage``)."""
+        half = {n: t_interval(level, self.dof[n]) * self.std[n] for n in self.values}
+        return {n: (v - half[n], v + half[n]) for n, v in self.values.items()}
+
     def to_dict(self) -> dict:
         def number(x):
             return None if not np.isfinite(x) else float(x)
         return {"values": {k: float(v) for k, v in self.values.items()},
                 "std": {k: number(v) for k, v in self.std.items()},
                 "std_per_percent": {k: number(v) for k, v in self.std_per_percent.items()},
+                "dof": {k: number(v) for k, v in self.dof.items()},
+                "interval_95": {k: [number(x) for x in v] for k, v in self.interval(0.95).items()},
                 "history": self.history, "residuals": [float(r) for r in self.residuals],
                 "evaluations": self.evaluations, "converged": self.converged, "seconds": self.seconds}
 
@@ -213,31 +247,44 @@ def _material_at(z, names, initial: Material) -> Material:
                                **{n: _from_free(n, z[i], initial) for i, n in enumerate(names)})
 
 
+# A residual's variance parts: (the target's share, its degrees of freedom,
+# the simulated ensemble mean's share, its degrees of freedom); inf: known.
+KNOWN = (1.0, math.inf, 0.0, math.inf)
+
+
 def _speed_residual(speeds, target: Target):
-    """ln(mean simulated speed / measured); with the target's standard error,
-    over the relative standard error of the difference: the target's and the
-    simulated ensemble mean's (members' scatter / sqrt(M)) in quadrature."""
+    """(residual, its variance parts (4,)): ln(mean simulated speed /
+    measured); with the target's standard error, over the relative standard
+    error of the difference, the target's and the simulated ensemble mean's
+    (members' scatter / sqrt(M), M - 1 degrees of freedom) in quadrature."""
     speeds = jnp.stack(speeds)
     mean = jnp.mean(speeds)
     r = jnp.log(mean) - math.log(target.wave_speed)
     if target.wave_speed_error is None:
-        return r
+        return r, jnp.asarray(KNOWN)
+    measured = (target.wave_speed_error / target.wave_speed) ** 2
     spread = (jax.lax.stop_gradient(jnp.var(speeds, ddof=1) / len(speeds) / mean**2) if len(speeds) > 1
               else 0.0)
-    return r / jnp.sqrt((target.wave_speed_error / target.wave_speed) ** 2 + spread)
+    total = measured + spread
+    target_dof = math.inf if target.wave_speed_n is None else target.wave_speed_n - 1
+    parts = jnp.stack([measured / total, target_dof, spread / total, len(speeds) - 1 if len(speeds) > 1 else math.inf])
+    return r / jnp.sqrt(total), jax.lax.stop_gradient(parts)
 
 
 def _times_residual(times, target: Target):
-    """(t - t*) / mean(t*) per bin, 0 where either run did not reach it."""
+    """((t - t*) / mean(t*) per bin, 0 where either run did not reach it;
+    their variance parts (n_bins, 4))."""
     measured = jnp.asarray(target.arrival_times)
     both = jnp.isfinite(measured) & jnp.isfinite(times)
     scale = float(np.nanmean(target.arrival_times))
-    return jnp.where(both, (times - jnp.where(both, measured, 0.0)) / scale, 0.0)
+    r = jnp.where(both, (times - jnp.where(both, measured, 0.0)) / scale, 0.0)
+    return r, jnp.tile(jnp.asarray(KNOWN), (len(measured), 1))
 
 
 def _residual_fn(conditions, names, initial: Material, bins):
-    """``residuals(z)``: one per speed target and n_bins per arrival-time
-    target, from each condition's members (their mean speed, mean times)."""
+    """``residuals(z) -> (r, (r, parts))``: r holds one residual per speed
+    target and n_bins per arrival-time target, from each condition's members
+    (their mean speed, mean times); parts (len(r), 4) their variance parts."""
     def residuals(z):
         material = _material_at(z, names, initial)
         out = []
@@ -249,7 +296,8 @@ def _residual_fn(conditions, names, initial: Material, bins):
                     out.append(_speed_residual([p.speed_of(ts[k], bins) for p, ts in zip(programs, times)], t))
                 if t.arrival_times is not None:
                     out.append(_times_residual(sum(ts[k] for ts in times) / len(times), t))
-        return jnp.concatenate([jnp.atleast_1d(r) for r in out])
+        r = jnp.concatenate([jnp.atleast_1d(r) for r, _ in out])
+        return r, (r, jnp.concatenate([jnp.reshape(parts, (-1, 4)) for _, parts in out]))
 
     return residuals
 
@@ -322,26 +370,37 @@ def _minimise(loss, z, names, initial, steps, optimizer, tolerance, gradient_tol
     return z, history, converged, evaluations
 
 
+def _parameter_dofs(jac, parts, precision) -> np.ndarray:
+    """Each parameter's degrees of freedom (p,): Welch-Satterthwaite over the
+    variance parts of the residuals its estimate is a weighted sum of."""
+    weights = (precision @ jac.T) ** 2           # (p, n): each residual's share of the parameter's variance
+    shares = np.concatenate([weights * parts[:, 0], weights * parts[:, 2]], axis=1)
+    dofs = np.concatenate([parts[:, 1], parts[:, 3]])
+    return np.array([satterthwaite_dof(row, dofs) for row in shares])
+
+
 def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
-    """(values, std, std_per_percent, residuals at z) from the curvature
+    """(values, std, std_per_percent, dof, residuals at z) from the curvature
     (module docstring); ``weighted``: the residuals are over their standard
     errors, so s = sqrt(max(1, chi2 / dof))."""
-    r = np.asarray(jax.jit(residuals)(z))
-    jac = np.asarray(jax.jit(jax.jacfwd(residuals))(z))
+    jac, (r, parts) = jax.jit(jax.jacfwd(residuals, has_aux=True))(z)
+    jac, r, parts = np.asarray(jac), np.asarray(r), np.asarray(parts)
     precision = np.linalg.pinv(jac.T @ jac)
     dof = len(r) - len(names)
     chi2 = float(np.sum(r**2)) / dof if dof > 0 else math.nan
     if weighted:
         s = math.sqrt(max(1.0, chi2)) if dof > 0 else 1.0
+        dofs = _parameter_dofs(jac, parts, precision)
     else:
         s = noise if noise is not None else math.sqrt(chi2)
+        dofs = np.full(len(names), math.inf if noise is not None else (dof if dof > 0 else math.nan))
     values = {n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}
     # d value / d z: value for ln-parameters, the logistic slope for bounded ones
     slope = {n: float(jax.grad(lambda q, n=n: _from_free(n, q, initial))(z[i])) for i, n in enumerate(names)}
     std = {n: abs(slope[n]) * s * math.sqrt(precision[i, i]) for i, n in enumerate(names)}
     per_percent = {n: abs(slope[n]) * 0.01 * math.sqrt(precision[i, i]) / abs(values[n]) for i, n in
                    enumerate(names)}
-    return values, std, per_percent, r
+    return values, std, per_percent, dict(zip(names, map(float, dofs))), r
 
 
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
@@ -377,12 +436,12 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
 
     @forward_gradient    # one jvp per parameter, cheaper than the reverse sweep for one or two
     def loss(z):
-        return jnp.mean(residuals(z) ** 2)
+        return jnp.mean(residuals(z)[0] ** 2)
 
     z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
     z, history, converged, evaluations = _minimise(loss, z, names, initial, steps, optimizer, tolerance,
                                                    gradient_tolerance, progress)
     weighted = any(t.wave_speed_error is not None for t in targets)
-    values, std, per_percent, r = _uncertainty(residuals, z, names, initial, noise, weighted)
-    return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, history,
+    values, std, per_percent, dofs, r = _uncertainty(residuals, z, names, initial, noise, weighted)
+    return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, dofs, history,
                            [h["loss"] for h in history], r, evaluations, converged, time.perf_counter() - start)

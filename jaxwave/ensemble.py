@@ -30,6 +30,19 @@ def mean_and_error(values) -> tuple[float, float, int]:
     return float(np.mean(finite)), error, len(finite)
 
 
+def satterthwaite_dof(variances, dofs) -> float:
+    """The effective degrees of freedom of a sum of independent variance
+    estimates (Welch-Satterthwaite): (sum v)^2 / sum(v^2 / dof), with
+    ``variances`` (k,) and their ``dofs`` (k,); an infinite dof is a variance
+    known exactly, and with all of them known the result is inf."""
+    variances, dofs = np.asarray(variances, float), np.asarray(dofs, float)
+    if np.any(variances < 0) or np.any(dofs <= 0):
+        raise ValueError("variances must be >= 0 and dofs > 0")
+    estimated = np.isfinite(dofs) & (variances > 0)
+    spread = float(np.sum(variances[estimated] ** 2 / dofs[estimated]))
+    return math.inf if spread == 0 else float(np.sum(variances)) ** 2 / spread
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class EnsemblePulse:
     """The same pulse on each member of an ensemble (``members``: one

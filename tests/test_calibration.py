@@ -6,18 +6,49 @@ import numpy as np
 import pytest
 
 from inverse import coverage, split_sigmas
+from inverse.calibration import t_interval
+from jaxwave.ensemble import satterthwaite_dof
 
 
 def test_split_sigmas_by_hand():
-    # targets 1, 3: mean 2, sd sqrt(2), se 1; fit 4, 6: mean 5, se 1 -> 3 / sqrt(2)
-    assert split_sigmas([1.0, 3.0], [4.0, 6.0]) == pytest.approx(3 / math.sqrt(2), rel=1e-12)
+    # targets 1, 3: mean 2, sd sqrt(2), se 1; fit 4, 6: mean 5, se 1 -> 3 / sqrt(2),
+    # at (1 + 1)^2 / (1/1 + 1/1) = 2 degrees of freedom
+    sigmas, dof = split_sigmas([1.0, 3.0], [4.0, 6.0])
+    assert sigmas == pytest.approx(3 / math.sqrt(2), rel=1e-12)
+    assert dof == pytest.approx(2.0, rel=1e-12)
+
+
+def test_satterthwaite_dof_closed_forms():
+    assert satterthwaite_dof([0.3, 0.3], [3, 3]) == pytest.approx(6.0)     # equal parts: the sum of the dofs
+    assert satterthwaite_dof([0.3, 0.0], [3, 1]) == pytest.approx(3.0)     # a zero part adds nothing
+    assert satterthwaite_dof([0.3, 0.1], [3, math.inf]) == pytest.approx(0.16 / (0.09 / 3))
+    assert satterthwaite_dof([0.3, 0.1], [math.inf, math.inf]) == math.inf
+    with pytest.raises(ValueError, match="dofs > 0"):
+        satterthwaite_dof([0.3], [0])
+
+
+def test_t_interval_is_the_student_table():
+    assert t_interval(0.95, 4) == pytest.approx(2.776, abs=5e-4)           # the printed t table
+    assert t_interval(0.95, 1) == pytest.approx(12.706, abs=5e-4)
+    assert t_interval(0.95, math.inf) == pytest.approx(1.960, abs=5e-4)
+    with pytest.raises(ValueError, match="level must be in"):
+        t_interval(95, 4)
 
 
 def test_split_sigmas_of_large_normal_sets_are_standard_normal():
     rng = np.random.default_rng(0)
-    z = np.array([split_sigmas(rng.normal(300, 9, 50), rng.normal(300, 9, 50)) for _ in range(4000)])
+    z = np.array([split_sigmas(rng.normal(300, 9, 50), rng.normal(300, 9, 50))[0] for _ in range(4000)])
     assert np.mean(z < 1) == pytest.approx(math.erf(1 / math.sqrt(2)), abs=0.03)    # 0.683
     assert np.mean(z < 2) == pytest.approx(math.erf(2 / math.sqrt(2)), abs=0.015)   # 0.954
+
+
+def test_small_sets_need_the_t_interval():
+    # 4 + 3 packings: +- 2 sigma holds about 90 % of draws, the 95 % Welch t interval 95-96 %
+    rng = np.random.default_rng(1)
+    z, dof = np.array([split_sigmas(rng.normal(300, 9, 4), rng.normal(300, 9, 3)) for _ in range(20000)]).T
+    assert np.mean(z < 2) < 0.92
+    assert np.mean(z < t_interval(0.95, dof)) == pytest.approx(0.955, abs=0.01)
+    assert np.mean(z < t_interval(0.683, dof)) == pytest.approx(0.69, abs=0.02)
 
 
 def test_coverage_scores_every_split_once():
@@ -27,6 +58,7 @@ def test_coverage_scores_every_split_once():
     assert len(set(result.splits)) == len(result.splits)
     assert result.of((0, 1, 2, 3), (4, 5, 6)) == pytest.approx(split_sigmas(speeds[:4], speeds[4:]))
     assert result.within(1e9) == 1.0 and result.within(0.0) == 0.0
+    assert result.within_interval(0.999999) == 1.0 and result.within_interval(1e-9) == 0.0
     assert len(coverage(speeds, 2, 2).splits) == math.comb(7, 2) * math.comb(5, 2)
 
 

@@ -8,7 +8,9 @@ import pytest
 
 from inverse.material import Target, invert_material, parameter_name, read_targets
 from jaxwave.cli import main as cli
-from jaxwave.differentiable import arrival_times_fn
+from jaxwave.column import chain_column
+from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
+from inverse.calibration import t_interval
 
 OPTIONS = dict(duration=1.5e-3, n_bins=10)
 
@@ -39,6 +41,30 @@ def test_recovers_youngs_modulus_from_a_speed_and_arrival_times(column):
     assert json.loads(json.dumps(res.to_dict()))["values"]["youngs_modulus"] == pytest.approx(2.1e10, rel=1e-3)
 
 
+@pytest.mark.slow
+def test_ensemble_targets_carry_their_degrees_of_freedom_into_the_interval():
+    # Fit on three chains (900, 1000, 1100 Pa: three speeds, 2 dof) against their
+    # own mean speed at the truth, given a 1 % standard error from 4 packings (3
+    # dof). The inversion returns the truth, and E's dof is the Welch-Satterthwaite
+    # of the two relative variances, worked out here by hand.
+    members = [chain_column(p, n_layers=24) for p in (900.0, 1000.0, 1100.0)]
+    options = dict(duration=1.5e-3, n_bins=8)
+    truth = members[0].material
+    speeds = np.array([float(wave_speed_fn(m, "P", 1e-5, bins=(7, 5), **options)(truth)) for m in members])
+    mean = speeds.mean()
+    target = dict(kind="P", amplitude=1e-5, wave_speed=mean, wave_speed_error=0.01 * mean, wave_speed_n=4)
+    start = dataclasses.replace(truth, youngs_modulus=1.8e10)
+    res = invert_material(members, [target], ("E",), start, bins=(7, 5), steps=12, progress=False, **options)
+    assert res.values["youngs_modulus"] == pytest.approx(2.1e10, rel=1e-4)
+    measured, simulated = 0.01**2, speeds.var(ddof=1) / 3 / mean**2
+    welch = (measured + simulated) ** 2 / (measured**2 / 3 + simulated**2 / 2)
+    assert 2 < welch < 5 and res.dof["youngs_modulus"] == pytest.approx(welch, rel=1e-6)
+    low, high = res.interval(0.95)["youngs_modulus"]
+    assert (high - low) / 2 == pytest.approx(t_interval(0.95, welch) * res.std["youngs_modulus"], rel=1e-6)
+    record = json.loads(json.dumps(res.to_dict()))
+    assert record["interval_95"]["youngs_modulus"] == pytest.approx([low, high])
+
+
 def test_bad_parameters_and_targets(tmp_path, column):
     assert parameter_name("E") == "youngs_modulus"
     with pytest.raises(ValueError, match="unknown material parameter 'G'"):
@@ -49,6 +75,10 @@ def test_bad_parameters_and_targets(tmp_path, column):
         Target(column, "Q", 1e-4, 200.0)
     with pytest.raises(ValueError, match="wave_speed or arrival_times"):
         Target(column, "P", 1e-4)
+    with pytest.raises(ValueError, match="wave_speed_n must be an integer >= 2"):
+        Target(column, "P", 1e-4, 200.0, wave_speed_error=2.0, wave_speed_n=1)
+    with pytest.raises(ValueError, match="needs a wave_speed_error"):
+        Target(column, "P", 1e-4, 200.0, wave_speed_n=4)
     empty = tmp_path / "empty.csv"
     empty.write_text("")
     with pytest.raises(ValueError, match="no rows"):
