@@ -1,8 +1,8 @@
 """A 16-pulse P sweep on one seed column: batched (one vmap program) vs the
 same 16 pulses one after another, in one process; with ``--ensemble``, one
-1 mm P pulse on each packing of the column's shipped ensemble instead.
+1 mm P pulse on each of the first N packings of the column's shipped ensemble instead.
 
-    python examples/bench_sweep.py [--column seed-1000Pa] [--duration 1e-3] [--pulses 16] [--ensemble]
+    python examples/bench_sweep.py [--column seed-1000Pa] [--duration 1e-3] [--pulses 16] [--ensemble [N]]
 
 Prints pulses per minute for both and the ratio (compile time excluded:
 each path runs once to compile first).
@@ -22,12 +22,13 @@ def main():
     parser.add_argument("--column", default="seed-1000Pa")
     parser.add_argument("--duration", type=float, default=1e-3, help="s per pulse")
     parser.add_argument("--pulses", type=int, default=16)
-    parser.add_argument("--ensemble", action="store_true", help="the packings of the column's ensemble")
+    parser.add_argument("--ensemble", type=int, nargs="?", const=4, default=None,
+                        help="the first N (default 4) packings of the column's ensemble")
     args = parser.parse_args()
     column = jw.load_column(args.column)
     timings = {}
     if args.ensemble:
-        members = jw.load_ensemble(args.column)
+        members = jw.load_ensemble(args.column, args.ensemble)
         n, what = len(members), f"packings of the {args.column} ensemble"
         for batched in (True, False):
             jw.pulse(members, "P", 1e-3, duration=args.duration, batched=batched, progress=False)   # compile

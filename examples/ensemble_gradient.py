@@ -10,7 +10,7 @@ once per arrival definition (``--arrivals``: the soft peak, the rise
 through half the bin's peak energy, and that rise over the bins the forward
 run reached).
 
-    python examples/ensemble_gradient.py [--ensemble seed-1000Pa] [--depth 0.25] [--amplitude 1e-3]
+    python examples/ensemble_gradient.py [--ensemble seed-1000Pa] [--members 4] [--depth 0.25] [--amplitude 1e-3]
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ def elasticities(values: np.ndarray, e: float, step: float) -> tuple[float, floa
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ensemble", default="seed-1000Pa")
+    parser.add_argument("--members", type=int, default=4, help="the first M members of the ensemble")
     parser.add_argument("--depth", type=float, default=0.25, help="m of each column kept (0: all)")
     parser.add_argument("--amplitude", type=float, default=1e-3, help="m")
     parser.add_argument("--duration", type=float, default=6e-4, help="s")
@@ -54,7 +55,7 @@ def main():
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     start = time.perf_counter()
-    members = [top_of(c, args.depth) if args.depth else c for c in jw.load_ensemble(args.ensemble)]
+    members = [top_of(c, args.depth) if args.depth else c for c in jw.load_ensemble(args.ensemble, args.members)]
     material = members[0].material
     rows = []
     for arrival in args.arrivals.split(","):
