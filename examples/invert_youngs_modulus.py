@@ -13,8 +13,10 @@ with a few packings a side it rests on a few degrees of freedom, and the
 95 % interval is the Student-t one at the Welch-Satterthwaite dof
 (``InversionResult.interval``). The question is whether the truth lies
 within it. Arrivals are the rise
-through half each bin's peak energy (``--arrival rise``), whose derivative
-follows the trend of the speed (docs/validation.md).
+through half each bin's peak energy, over exactly the listed ``--bins`` at
+every material (``--arrival rise-fixed``): its derivative follows the trend
+of the speed (docs/validation.md), and no bin leaves the measurement where
+its peak energy moves to the end of the window.
 
 ``--depth`` keeps only the top of each column (lowered onto the wall). The
 speed is fitted over the listed ``--bins`` (numbered from 1 at the wall),
@@ -137,9 +139,9 @@ def main():
     parser.add_argument("--start-e", type=float, default=START["youngs_modulus"], help="E to start from, Pa")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--only", choices=("youngs_modulus", "friction"), default=None)
-    parser.add_argument("--arrival", choices=("soft", "rise", "rise-fixed"), default="rise",
-                        help="bin arrivals: the soft peak, the rise through half the peak energy, or that rise "
-                             "over the bins reached at the start")
+    parser.add_argument("--arrival", choices=("soft", "rise", "rise-fixed"), default="rise-fixed",
+                        help="bin arrivals: the soft peak, the rise through half the peak energy with the bins "
+                             "reached decided at each material, or that rise over exactly the listed --bins")
     parser.add_argument("--coverage", action="store_true",
                         help="instead of inverting: the speed at the truth on every member, and how many splits "
                              "of them into targets and fit would land within 1 and 2 sigma")

@@ -47,7 +47,7 @@ import numpy as np
 import optax
 
 from jaxwave.column import Column
-from jaxwave.differentiable import differentiable_pulse, forward_gradient
+from jaxwave.differentiable import differentiable_pulse, fixed_bins_of, forward_gradient
 from jaxwave.drive import KINDS
 from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material
@@ -225,9 +225,11 @@ def _key(column):
     return str(column) if isinstance(column, (str, Path)) else id(column)
 
 
-def _conditions(targets, material, pulse_options):
+def _conditions(targets, material, pulse_options, bins):
     """Group the targets by (column, kind): (programs: one per ensemble
-    member, amplitudes, targets) each."""
+    member, amplitudes, targets) each; "rise-fixed" programs time exactly
+    the speed's ``bins``."""
+    fixed = fixed_bins_of(bins, pulse_options.get("arrival", "soft"))
     groups = {}
     for t in targets:
         groups.setdefault((_key(t.column), t.kind), []).append(t)
@@ -235,8 +237,8 @@ def _conditions(targets, material, pulse_options):
     for members in groups.values():
         first = members[0]
         columns = list(first.column) if isinstance(first.column, (list, tuple)) else [first.column]
-        programs = [differentiable_pulse(c, first.kind, first.amplitude, material=material, **pulse_options)
-                    for c in columns]
+        programs = [differentiable_pulse(c, first.kind, first.amplitude, material=material, fixed_bins=fixed,
+                                         **pulse_options) for c in columns]
         out.append((programs, np.array([t.amplitude for t in members]), members))
     return out
 
@@ -432,7 +434,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     """
     names, targets, initial = _checked(column, targets, params, initial, noise)
     start = time.perf_counter()
-    residuals = _residual_fn(_conditions(targets, initial, pulse_options), names, initial, bins)
+    residuals = _residual_fn(_conditions(targets, initial, pulse_options, bins), names, initial, bins)
 
     @forward_gradient    # one jvp per parameter, cheaper than the reverse sweep for one or two
     def loss(z):

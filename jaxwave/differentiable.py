@@ -47,7 +47,7 @@ from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .rows import start_rows
 from .simulate import _particles, bin_options
-from .wavespeed import FRONT_LEVEL, arrival_times, rise_times, speed_over
+from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, rise_times, speed_over
 
 ARRIVALS = ("soft", "rise", "rise-fixed")
 
@@ -136,7 +136,7 @@ class DifferentiablePulse:
 
 def differentiable_pulse(column, kind: str | None = None, amplitude: float | None = None, *,
                          spec: PulseSpec | None = None, material: Material | None = None, arrival: str = "soft",
-                         **settings) -> DifferentiablePulse:
+                         fixed_bins=None, **settings) -> DifferentiablePulse:
     """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
     program (``binning`` included; not ``subtract_control``); runs it forward
     once (validating the arguments) to size the rows. ``arrival``: how a
@@ -145,14 +145,21 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     bins that count decided anew at each material as in a forward run; or
     "rise-fixed": rises, over the bins the forward run at the construction
     material reached, so that no bin enters or leaves the measurement as
-    the material changes (the speed is then continuous in the material)."""
+    the material changes (the speed is then continuous in the material).
+    ``fixed_bins`` (bin numbers from 1, "rise-fixed" only) names those bins
+    instead, the same whatever the construction material; each needs a rise
+    in the forward run."""
     if arrival not in ARRIVALS:
         raise ValueError(f"arrival must be one of {ARRIVALS}, got {arrival!r}")
+    if fixed_bins is not None and arrival != "rise-fixed":
+        raise ValueError(f'fixed_bins is an option of arrival="rise-fixed", not of {arrival!r}')
     from .seeds import load_column
     from .column import Column
     if not isinstance(column, Column):
         column = load_column(column)
     spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
+    if fixed_bins is not None and not (len(fixed_bins) > 0 and all(1 <= int(k) <= spec.n_bins for k in fixed_bins)):
+        raise ValueError(f"fixed_bins must be bin numbers in 1..{spec.n_bins} (n_bins), got {fixed_bins}")
     reference = pulse(column, spec=spec, material=material, progress=False)
     scene = spec.scene(column)
     if spec.subtract_control:
@@ -164,9 +171,37 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     rows, body_rows = start_rows(engine.rows, particles.reference, particles.radius, reference.run.rows)
     n_records = spec.n_steps // spec.record_every
     per_chunk = _records_per_chunk(n_records)
-    reached = np.isfinite(reference.arrival_times("rise"))   # here, outside any trace
+    reached = _fixed(reference, fixed_bins)   # here, outside any trace
     return DifferentiablePulse(spec.kind, reference, engine, particles, rows, body_rows, n_records // per_chunk,
                                per_chunk, arrival, reached)
+
+
+def _fixed(reference: PulseResult, fixed_bins) -> np.ndarray:
+    """(n_bins,) bool: the bins a "rise-fixed" pulse times, ``fixed_bins``
+    (numbers from 1) or else those ``reference`` reached. A listed bin must
+    have received the pulse (its peak energy above ``THRESHOLD`` of the
+    largest); its peak may come at the last record, as it does where the
+    window ends on the rise, for its rise is continuous there."""
+    if fixed_bins is None:
+        return np.isfinite(reference.arrival_times("rise"))
+    listed = np.zeros(reference.n_bins, bool)
+    numbers = [int(k) for k in fixed_bins]
+    listed[np.asarray(numbers) - 1] = True
+    energy = reference.bin_kinetic_energy
+    peak = energy.max(0)
+    arrived = (peak > THRESHOLD * peak[:-1].max()) & np.isfinite(np.asarray(rise_times(reference.time, energy)))
+    if not np.all(arrived[listed]):
+        raise ValueError(f"fixed_bins {sorted(k for k in numbers if not arrived[k - 1])} have no rise in the forward "
+                         "run (the pulse did not reach them): lengthen the duration or measure nearer the piston")
+    return listed
+
+
+def fixed_bins_of(bins, arrival: str):
+    """The ``fixed_bins`` of a "rise-fixed" pulse whose speed is taken over
+    ``bins``: the listed bins themselves (None for "fit" or another
+    arrival), so the measurement is the same at every material and from
+    every construction material."""
+    return None if arrival != "rise-fixed" or isinstance(bins, str) else tuple(bins)
 
 
 def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = None, *, bins=(16, 7),
@@ -176,13 +211,16 @@ def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = Non
     pure and traceable (see the module docstring); ``bins``: as
     :func:`jaxwave.wavespeed.speed_over` (two bin numbers, more, or "fit"). ``amplitude`` m (m/s for a compression) and
     ``frequency`` Hz override the drive's. ``f.program`` is the
-    :class:`DifferentiablePulse`.
+    :class:`DifferentiablePulse`. With ``arrival="rise-fixed"`` and listed
+    ``bins``, the rises are those of exactly the listed bins
+    (:func:`fixed_bins_of`).
 
     For an ensemble (a list of columns, e.g. :func:`jaxwave.load_ensemble`),
     ``f`` is the mean of the members' speeds and ``f.programs`` their
     programs: its derivative is that of the ensemble mean, which follows the
     trend of the speed where one packing's follows that packing's wiggles
     (docs/design.md)."""
+    pulse_options.setdefault("fixed_bins", fixed_bins_of(bins, pulse_options.get("arrival", "soft")))
     if isinstance(column, (list, tuple)):
         from .seeds import load_ensemble
         programs = [differentiable_pulse(c, kind, amplitude, **pulse_options) for c in load_ensemble(list(column))]

@@ -10,8 +10,9 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column
-from jaxwave.differentiable import arrival_times_fn, forward_gradient, wave_speed_fn
+from jaxwave.differentiable import arrival_times_fn, differentiable_pulse, forward_gradient, wave_speed_fn
 from jaxwave.integrate import allocate_neighbors
+from jaxwave.wavespeed import rise_times
 
 FIELDS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient")
 OPTIONS = dict(duration=6e-4, n_bins=10, bins=(9, 6))
@@ -89,6 +90,32 @@ def test_forward_gradient_of_a_pulse_follows_the_scaling_law_and_finite_differen
     forward, h = jax.jit(of_logs), 1e-5
     difference = float(forward(z + jnp.asarray([h, 0.0])) - forward(z - jnp.asarray([h, 0.0]))) / (2 * h)
     assert grad[0] == pytest.approx(difference, rel=1e-4)
+
+
+def test_fixed_bins_time_exactly_the_listed_bins_from_any_construction_material():
+    # "rise-fixed" over listed bins: a program built at 0.8 E gives, at E, the
+    # speed of one built at E, and its arrivals are the rises through half the
+    # peak energy of a forward pulse's bins at E (jaxwave.wavespeed.rise_times).
+    column = chain_column(1000.0, n_layers=24)
+    m = column.material
+    options = dict(duration=1.5e-3, n_bins=8, arrival="rise-fixed")
+    bins = (7, 6, 5, 4)
+    at_truth = wave_speed_fn(column, "P", 1e-5, bins=bins, **options)
+    start = dataclasses.replace(m, youngs_modulus=0.8 * m.youngs_modulus)
+    from_start = wave_speed_fn(column, "P", 1e-5, bins=bins, material=start, **options)
+    assert float(from_start(m)) == pytest.approx(float(at_truth(m)), rel=1e-12)
+    times = np.asarray(from_start.program.arrival_times(m))
+    forward = jw.pulse(column, "P", 1e-5, duration=1.5e-3, n_bins=8, progress=False)
+    rises = np.asarray(rise_times(forward.time, forward.bin_kinetic_energy))
+    listed = np.isin(np.arange(1, 9), bins)
+    np.testing.assert_allclose(times[listed], rises[listed], rtol=1e-6)
+    assert np.all(np.isnan(times[~listed]))
+    with pytest.raises(ValueError, match="fixed_bins is an option of"):
+        differentiable_pulse(column, "P", 1e-5, arrival="rise", fixed_bins=bins, duration=1.5e-3, n_bins=8)
+    with pytest.raises(ValueError, match=r"fixed_bins must be bin numbers in 1\.\.8"):
+        differentiable_pulse(column, "P", 1e-5, arrival="rise-fixed", fixed_bins=(9, 4), duration=1.5e-3, n_bins=8)
+    with pytest.raises(ValueError, match=r"fixed_bins \[1, 2\] have no rise"):
+        differentiable_pulse(column, "P", 1e-5, arrival="rise-fixed", fixed_bins=(1, 2, 7), duration=2e-4, n_bins=8)
 
 
 @pytest.mark.slow
