@@ -180,7 +180,8 @@ class InversionResult:
     {parameter: 1-sigma} (NaN without a noise level or spare residuals);
     ``std_per_percent`` {parameter: relative 1-sigma per 1 % target noise};
     ``dof`` {parameter: degrees of freedom of its std} (inf: a given noise
-    level or exact target errors; see :meth:`interval`);
+    level or exact target errors; see :meth:`interval`); ``free_std``
+    {parameter: 1-sigma in the unconstrained coordinate of the fit};
     ``history``: one dict per step (loss, parameter values, gradient norm);
     ``loss_history``; ``residuals`` at the end; ``evaluations`` of the loss
     and gradient; ``converged``; ``seconds``."""
@@ -190,6 +191,7 @@ class InversionResult:
     std: dict
     std_per_percent: dict
     dof: dict
+    free_std: dict
     history: list
     loss_history: list
     residuals: np.ndarray
@@ -198,13 +200,18 @@ class InversionResult:
     seconds: float
 
     def interval(self, level: float = 0.95) -> dict:
-        """{parameter: (low, high)}: value +- t sigma, the two-sided
-        Student-t interval of ``level`` at the parameter's ``dof`` (the normal
-        law when it is inf). With a few packings behind the targets' and the
-        simulated standard errors, these intervals, not +- 2 sigma, hold the
-        truth at the stated rate (``inverse.coverage``)."""
-        half = {n: t_interval(level, self.dof[n]) * self.std[n] for n in self.values}
-        return {n: (v - half[n], v + half[n]) for n, v in self.values.items()}
+        """{parameter: (low, high)}: the two-sided Student-t interval of
+        ``level`` at the parameter's ``dof`` (the normal law when it is inf),
+        +- t sigma in the unconstrained coordinate of the fit (ln theta, or
+        the logistic coordinate of a bounded parameter) mapped back, so it
+        stays inside the parameter's range. With a few packings behind the
+        targets' and the simulated standard errors, these intervals, not
+        +- 2 sigma, hold the truth at the stated rate (``inverse.coverage``)."""
+        out = {}
+        for n, v in self.values.items():
+            z, half = _to_free(n, v, self.material), t_interval(level, self.dof[n]) * self.free_std[n]
+            out[n] = (float(_from_free(n, z - half, self.material)), float(_from_free(n, z + half, self.material)))
+        return out
 
     def to_dict(self) -> dict:
         def number(x):
@@ -213,6 +220,7 @@ class InversionResult:
                 "std": {k: number(v) for k, v in self.std.items()},
                 "std_per_percent": {k: number(v) for k, v in self.std_per_percent.items()},
                 "dof": {k: number(v) for k, v in self.dof.items()},
+                "free_std": {k: number(v) for k, v in self.free_std.items()},
                 "interval_95": {k: [number(x) for x in v] for k, v in self.interval(0.95).items()},
                 "history": self.history, "residuals": [float(r) for r in self.residuals],
                 "evaluations": self.evaluations, "converged": self.converged, "seconds": self.seconds}
@@ -382,7 +390,7 @@ def _parameter_dofs(jac, parts, precision) -> np.ndarray:
 
 
 def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
-    """(values, std, std_per_percent, dof, residuals at z) from the curvature
+    """(values, std, std_per_percent, dof, free_std, residuals at z) from the curvature
     (module docstring); ``weighted``: the residuals are over their standard
     errors, so s = sqrt(max(1, chi2 / dof))."""
     jac, (r, parts) = jax.jit(jax.jacfwd(residuals, has_aux=True))(z)
@@ -399,10 +407,11 @@ def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
     values = {n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}
     # d value / d z: value for ln-parameters, the logistic slope for bounded ones
     slope = {n: float(jax.grad(lambda q, n=n: _from_free(n, q, initial))(z[i])) for i, n in enumerate(names)}
-    std = {n: abs(slope[n]) * s * math.sqrt(precision[i, i]) for i, n in enumerate(names)}
+    free_std = {n: s * math.sqrt(precision[i, i]) for i, n in enumerate(names)}
+    std = {n: abs(slope[n]) * free_std[n] for n in names}
     per_percent = {n: abs(slope[n]) * 0.01 * math.sqrt(precision[i, i]) / abs(values[n]) for i, n in
                    enumerate(names)}
-    return values, std, per_percent, dict(zip(names, map(float, dofs))), r
+    return values, std, per_percent, dict(zip(names, map(float, dofs))), free_std, r
 
 
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
@@ -444,6 +453,6 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     z, history, converged, evaluations = _minimise(loss, z, names, initial, steps, optimizer, tolerance,
                                                    gradient_tolerance, progress)
     weighted = any(t.wave_speed_error is not None for t in targets)
-    values, std, per_percent, dofs, r = _uncertainty(residuals, z, names, initial, noise, weighted)
-    return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, dofs, history,
+    values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted)
+    return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, dofs, free_std, history,
                            [h["loss"] for h in history], r, evaluations, converged, time.perf_counter() - start)

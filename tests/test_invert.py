@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -59,8 +60,10 @@ def test_ensemble_targets_carry_their_degrees_of_freedom_into_the_interval():
     measured, simulated = 0.01**2, speeds.var(ddof=1) / 3 / mean**2
     welch = (measured + simulated) ** 2 / (measured**2 / 3 + simulated**2 / 2)
     assert 2 < welch < 5 and res.dof["youngs_modulus"] == pytest.approx(welch, rel=1e-6)
-    low, high = res.interval(0.95)["youngs_modulus"]
-    assert (high - low) / 2 == pytest.approx(t_interval(0.95, welch) * res.std["youngs_modulus"], rel=1e-6)
+    low, high = res.interval(0.95)["youngs_modulus"]     # +- t sigma in ln E, where the fit ran
+    value, std = res.values["youngs_modulus"], res.std["youngs_modulus"]
+    assert math.log(high / low) / 2 == pytest.approx(t_interval(0.95, welch) * std / value, rel=1e-6)
+    assert math.sqrt(low * high) == pytest.approx(value, rel=1e-12)
     record = json.loads(json.dumps(res.to_dict()))
     assert record["interval_95"]["youngs_modulus"] == pytest.approx([low, high])
 
