@@ -139,10 +139,12 @@ class PulseResult:
     @property
     def vy_over_vx(self) -> float:
         """The median over the reached bins below the top bins of peak |v_y| /
-        peak |v_x| (Fig. 6's envelopes; > 1: the motion is longitudinal)."""
+        peak |v_x| (Fig. 6's envelopes; > 1: the motion is longitudinal; inf
+        where no grain moved sideways, as in an aligned chain)."""
         reached = self._below_top[1]
         envelope = self.bins.vmax[:, :self.n_bins - TOP_BINS].max(0)
-        ratio = envelope[reached, 1] / np.maximum(envelope[reached, 0], 1e-300)
+        vy, vx = envelope[reached, 1], envelope[reached, 0]
+        ratio = np.divide(vy, vx, out=np.full_like(vy, np.inf), where=vx > 0)
         return float(np.median(ratio)) if reached.any() else float("nan")
 
     @property

@@ -33,6 +33,7 @@ def test_arrivals_increase_away_from_the_piston_and_soft_agrees(chains):
     assert np.nanmax(np.abs(soft - peak)) <= 4 * 1e-6  # one record interval (4 steps of 1 us)
     assert res.induced_pressure > 0 and res.induced_pressure_piston > 0
     assert res.stable_pressure == pytest.approx(1000.0 + res.induced_pressure)
+    assert res.vy_over_vx == np.inf                    # aligned chains: no grain moves sideways
 
 
 def test_piston_work_equals_the_change_of_the_bed_energy(chains):
