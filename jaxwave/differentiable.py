@@ -47,7 +47,7 @@ from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .rows import start_rows
 from .simulate import _particles, bin_options
-from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, rise_times, speed_over
+from .wavespeed import FRONT_LEVEL, arrival_times, received, rise_times, speed_over
 
 ARRIVALS = ("soft", "rise", "rise-fixed")
 
@@ -179,8 +179,8 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
 def _fixed(reference: PulseResult, fixed_bins) -> np.ndarray:
     """(n_bins,) bool: the bins a "rise-fixed" pulse times, ``fixed_bins``
     (numbers from 1) or else those ``reference`` reached. A listed bin must
-    have received the pulse (its peak energy above ``THRESHOLD`` of the
-    largest); its peak may come at the last record, as it does where the
+    have received the pulse (:func:`jaxwave.wavespeed.received`); its peak
+    may come at the last record, as it does where the
     window ends on the rise, for its rise is continuous there."""
     if fixed_bins is None:
         return np.isfinite(reference.arrival_times("rise"))
@@ -188,8 +188,7 @@ def _fixed(reference: PulseResult, fixed_bins) -> np.ndarray:
     numbers = [int(k) for k in fixed_bins]
     listed[np.asarray(numbers) - 1] = True
     energy = reference.bin_kinetic_energy
-    peak = energy.max(0)
-    arrived = (peak > THRESHOLD * peak[:-1].max()) & np.isfinite(np.asarray(rise_times(reference.time, energy)))
+    arrived = np.asarray(received(energy)) & np.isfinite(np.asarray(rise_times(reference.time, energy)))
     if not np.all(arrived[listed]):
         raise ValueError(f"fixed_bins {sorted(k for k in numbers if not arrived[k - 1])} have no rise in the forward "
                          "run (the pulse did not reach them): lengthen the duration or measure nearer the piston")

@@ -41,12 +41,19 @@ FRONT_LEVEL = 0.5       # of a step front's kinetic-energy plateau
 RISE_LEVEL = 0.5        # "rise": the first crossing of this fraction of the bin's own peak energy
 
 
+def received(energy, threshold: float = THRESHOLD):
+    """(n_bins,) bool: bins whose largest energy is above ``threshold`` times
+    the largest of any bin but the one next to the piston (the pulse got there)."""
+    peak = jnp.max(jnp.asarray(energy), 0)
+    return peak > threshold * jnp.max(peak[:-1])
+
+
 def reached(energy, threshold: float = THRESHOLD):
-    """(n_bins,) bool: bins the pulse reached (see module docstring)."""
+    """(n_bins,) bool: bins the pulse reached (see module docstring): it got
+    there, and the bin's largest energy is not on the last record."""
     energy = jnp.asarray(energy)
-    peak = jnp.max(energy, 0)
     last = jnp.argmax(energy, 0) == energy.shape[0] - 1
-    return (peak > threshold * jnp.max(peak[:-1])) & ~last
+    return received(energy, threshold) & ~last
 
 
 @functools.partial(jax.jit, static_argnames=("method",))
