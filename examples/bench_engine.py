@@ -19,9 +19,9 @@ import jax
 import numpy as np
 
 import jaxwave as jw
-from jaxwave.integrate import allocate_neighbors, make_engine
-from jaxwave.neighbors import neighbor_path
-from jaxwave.packing import random_packing
+from jaxwave.engine.build import allocate_neighbors, make_engine
+from jaxwave.engine.neighbors import neighbor_path
+from jaxwave.random_packing import random_packing
 
 
 def measure(position, radius, precision, friction, steps, seed=0):

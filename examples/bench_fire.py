@@ -1,13 +1,13 @@
 """jaxwave's FIRE against jax-md's, on the same relaxation, side by side.
 
 Both settle the same random packing of ``--n`` grains (a dense packing
-from :func:`jaxwave.packing.random_packing`, squeezed along the column axis
+from :func:`jaxwave.random_packing.random_packing`, squeezed along the column axis
 by ``--squeeze``) onto a wall under gravity, with Hertz contacts of the LL
 chondrite, periodic in x and z, until no grain's net force exceeds
 ``--tolerance`` of its weight. They differ in the minimiser only:
 
 * jaxwave: ``Scene(minimize=True)``: the engine's velocity-Verlet step at a
-  fixed dt with FIRE steering (``jaxwave.fire``), the engine's rows and
+  fixed dt with FIRE steering (``jaxwave.engine.fire``), the engine's rows and
   forces;
 * jax-md: ``jax_md.minimize.fire_descent`` on the potential energy (Hertz,
   (8/15) E* sqrt(R*) overlap^(5/2) per pair and per grain on the wall,
@@ -35,9 +35,9 @@ from jax_md import minimize, partition
 
 import jaxwave as jw
 from jaxwave.material import Material, effective_modulus, hertz_collision_time
-from jaxwave.packing import fire_steps, random_packing
+from jaxwave.random_packing import fire_steps, random_packing
 from jaxwave.scene import Scene
-from jaxwave.space import column_space
+from jaxwave.engine.space import column_space
 
 jax.config.update("jax_enable_x64", True)
 WIDTH = 0.15   # m

@@ -43,7 +43,7 @@ import time
 
 import jaxwave as jw
 from inverse import coverage, invert_material
-from inverse.calibration import t_interval
+from inverse.coverage import t_interval
 from jaxwave.column import top_of
 from jaxwave.differentiable import wave_speed_fn
 from jaxwave.ensemble import mean_and_error

@@ -25,10 +25,10 @@ import tempfile
 import jax
 
 import jaxwave as jw
-from jaxwave.drive import pulse_scene
-from jaxwave.integrate import allocate_body_rows, allocate_neighbors, make_engine
-from jaxwave.observe import BinSpec
-from jaxwave.simulate import _particles
+from jaxwave.pulse_drive import pulse_scene
+from jaxwave.engine.build import allocate_body_rows, allocate_neighbors, make_engine
+from jaxwave.engine.observers import BinSpec
+from jaxwave.engine.runs import _particles
 
 RECORD_EVERY = 4
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from jaxwave.cli import positive
 from jaxwave.seeds import load_column
 
-from .material import invert_material, parameter_name, read_targets
+from .inversion import invert_material, parameter_name, read_targets
 
 
 def add_invert_command(sub):

@@ -14,7 +14,7 @@ warnings.filterwarnings("ignore", message="scatter inputs have incompatible type
 
 from .checks import ResolutionWarning  # noqa: E402
 from .column import Column  # noqa: E402
-from .contact import hertz_energy, hertz_force  # noqa: E402
+from .engine.contact_law import hertz_energy, hertz_force  # noqa: E402
 from .material import (Material, effective_modulus, effective_radius,  # noqa: E402
                        effective_shear_modulus, hertz_collision_time)
 from .prepare import PreparationInterrupted, prepare_column  # noqa: E402
@@ -23,7 +23,7 @@ from .pulse_spec import PulseSpec  # noqa: E402
 from .scene import Kinematic, Scene, Slab  # noqa: E402
 from .seeds import load_column, load_ensemble, shipped_columns  # noqa: E402
 from .sweep import TornRowWarning, sweep  # noqa: E402
-from .simulate import RunResult, SimulationError, check_timestep, run  # noqa: E402
+from .engine.runs import RunResult, SimulationError, check_timestep, run  # noqa: E402
 
 __all__ = [
     "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",

@@ -29,7 +29,7 @@ import dataclasses
 
 import numpy as np
 
-from .contact import hertz_force
+from .engine.contact_law import hertz_force
 from .material import Material, effective_modulus
 from .scene import near_pairs
 

@@ -21,7 +21,7 @@ import numpy as np
 from .column import LL_CHONDRITE
 from .material import Material, hertz_collision_time
 from .scene import Scene
-from .simulate import run
+from .engine.runs import run
 
 
 def contact_duration(time, gap):

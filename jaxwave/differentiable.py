@@ -38,15 +38,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .driver import run_failed, scan_chunks
-from .integrate import Engine, make_engine
-from .layout import Particles
+from .engine.loop import run_failed, scan_chunks
+from .engine.build import Engine, make_engine
+from .engine.layout import Particles
 from .material import Material
-from .observe import BinSpec
+from .engine.observers import BinSpec
 from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
-from .rows import start_rows
-from .simulate import _particles, bin_options
+from .engine.rows import start_rows
+from .engine.runs import _particles, bin_options
 from .wavespeed import FRONT_LEVEL, arrival_times, received, rise_times, speed_over
 
 ARRIVALS = ("soft", "rise", "rise-fixed")

@@ -1,7 +1,7 @@
 """``pulse``: one wave experiment on a prepared column (paper §2.2, §3).
 
 The run records, every ``record_every`` steps, the whole-column energies
-and the per-bin observables of :mod:`jaxwave.observe`; the result measures
+and the per-bin observables of :mod:`jaxwave.engine.observers`; the result measures
 arrival times and wave speeds (:mod:`jaxwave.wavespeed`) and pressures:
 
 * confining pressure P_c: the column's target pressure;
@@ -27,7 +27,7 @@ center lies", frame by frame) or by their centres at t = 0
 ``subtract_control=True`` runs the same column undriven (the control) in the
 same batched program, as its member 0, and measures the pulse's own motion:
 every bin observable comes from each particle's velocities and energies less
-the control's (:class:`jaxwave.observe.BinSpec`), so a prepared column's
+the control's (:class:`jaxwave.engine.observers.BinSpec`), so a prepared column's
 residual motion drops out of arrivals, speeds and pressures.
 """
 
@@ -42,12 +42,12 @@ import numpy as np
 
 from . import checks
 from .column import Column, _hertz_overlap
-from .drive import PERIOD, pulse_scene
+from .pulse_drive import PERIOD, pulse_scene
 from .ensemble import EnsemblePulse
 from .material import Material, effective_modulus, hertz_collision_time
-from .observe import Bins, BinSpec, bin_index
+from .engine.observers import Bins, BinSpec, bin_index
 from .pulse_spec import PulseSpec, pulse_spec
-from .simulate import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
+from .engine.runs import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
@@ -188,7 +188,7 @@ class PulseResult:
 
     @property
     def warnings(self) -> list[str]:
-        """Where the run left the model's validity (:func:`jaxwave.simulate.diagnose`)."""
+        """Where the run left the model's validity (:func:`jaxwave.engine.runs.diagnose`)."""
         grains = self.column.group == 0
         dt = float(self.time[-1]) / self.n_steps
         return diagnose(self.run, self.material, dt, 2 * float(self.column.radius[grains].min()), self.peak_speed)

@@ -17,8 +17,8 @@ import numbers
 import numpy as np
 
 from . import checks
-from .drive import KINDS, PERIOD, pulse_scene, validate_drive
-from .observe import BINNINGS
+from .pulse_drive import KINDS, PERIOD, pulse_scene, validate_drive
+from .engine.observers import BINNINGS
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 BINNING = "eulerian"      # the paper's: see PulseSpec.binning
@@ -29,7 +29,7 @@ class PulseSpec:
     """A pulse (SI units).
 
     Attributes:
-      kind: "P", "S" or "compression" (see :mod:`jaxwave.drive`).
+      kind: "P", "S" or "compression" (see :mod:`jaxwave.pulse_drive`).
       amplitude: m (P, S); the piston speed in m/s for "compression".
       period: s (default 42 us); n_periods > 1: a continuous sine input.
       duration: s of simulated time; dt: s; record_every: steps per record.

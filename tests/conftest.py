@@ -5,7 +5,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column, top_of
-from jaxwave.integrate import clear_caches
+from jaxwave.engine.build import clear_caches
 
 LL = dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0)
 
@@ -32,7 +32,7 @@ def top_of_seed(depth=0.25):
 @pytest.fixture(scope="module", autouse=True)
 def fresh_compilations():
     """Each test module compiles afresh: one session compiles too many programs
-    for the process's memory mappings otherwise (:func:`jaxwave.integrate.clear_caches`)."""
+    for the process's memory mappings otherwise (:func:`jaxwave.engine.build.clear_caches`)."""
     yield
     clear_caches()
 

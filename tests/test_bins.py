@@ -7,8 +7,8 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column
-from jaxwave.drive import pulse_scene
-from jaxwave.observe import BinSpec
+from jaxwave.pulse_drive import pulse_scene
+from jaxwave.engine.observers import BinSpec
 
 
 @pytest.mark.parametrize("binning", ["eulerian", "lagrangian"])

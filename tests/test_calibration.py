@@ -1,4 +1,4 @@
-"""inverse.calibration: the first-order sigmas of inversions on independent packings."""
+"""inverse.coverage: the first-order sigmas of inversions on independent packings."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from inverse import coverage, split_sigmas
-from inverse.calibration import t_interval
+from inverse.coverage import t_interval
 from jaxwave.ensemble import satterthwaite_dof
 
 

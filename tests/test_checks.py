@@ -38,7 +38,7 @@ def test_too_few_bins_for_the_default_speed_bins_say_why(chains, no_runs, tmp_pa
     with pytest.raises(ValueError, match="n_bins must be >= 16: the summary's wave speed is measured between bins "
                                          r"16 and 7 and its induced pressure over bins 7\.\.16; got 5"):
         jw.sweep([chains], [1e-5], ["P"], table=tmp_path / "t.csv", progress=False, n_bins=5)
-    from jaxwave.observe import Bins
+    from jaxwave.engine.observers import Bins
     from jaxwave.pulse import PulseResult
     zeros = np.zeros((3, 5))
     result = PulseResult("P", 1e-5, 42e-6, 1, chains, np.arange(3.0), Bins(zeros, zeros, zeros, zeros, zeros,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.contact import hertz_energy, hertz_force
-from jaxwave.integrate import allocate_neighbors, make_engine
+from jaxwave.engine.contact_law import hertz_energy, hertz_force
+from jaxwave.engine.build import allocate_neighbors, make_engine
 from conftest import jittered_lattice
 
 

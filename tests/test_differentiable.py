@@ -11,7 +11,7 @@ import pytest
 import jaxwave as jw
 from jaxwave.column import chain_column
 from jaxwave.differentiable import arrival_times_fn, differentiable_pulse, forward_gradient, wave_speed_fn
-from jaxwave.integrate import allocate_neighbors
+from jaxwave.engine.build import allocate_neighbors
 from jaxwave.wavespeed import rise_times
 
 FIELDS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient")

@@ -9,7 +9,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.pulse import largest_timestep
-from jaxwave.simulate import HERTZ_STRAIN
+from jaxwave.engine.runs import HERTZ_STRAIN
 
 CORNERS = [(c, k, a) for c in ("seed-0.1Pa", "seed-100Pa", "seed-50000Pa") for k in ("P", "S") for a in (1e-5, 1e-2)]
 DURATION = 3e-4

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from inverse.material import Target, invert_material, parameter_name, read_targets
+from inverse.inversion import Target, invert_material, parameter_name, read_targets
 from jaxwave.cli import main as cli
 from jaxwave.column import chain_column
 from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
-from inverse.calibration import t_interval
+from inverse.coverage import t_interval
 
 OPTIONS = dict(duration=1.5e-3, n_bins=10)
 

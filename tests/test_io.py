@@ -5,7 +5,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import Column, chain_column, lattice_bed, piston_layer
-from jaxwave.drive import shear_layer
+from jaxwave.pulse_drive import shear_layer
 from jaxwave.io import read_column, read_lammps_data, save_column, write_lammps_data, write_lammps_dump
 
 

@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwave.forces import row_sums
-from jaxwave.neighbors import allocate_grain_rows, grain_neighbor_fns
-from jaxwave.space import column_space
+from jaxwave.engine.forces import row_sums
+from jaxwave.engine.neighbors import allocate_grain_rows, grain_neighbor_fns
+from jaxwave.engine.space import column_space
 
 WIDTH = 0.15
 

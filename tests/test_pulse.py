@@ -8,7 +8,7 @@ import pytest
 import jaxwave as jw
 from jaxwave.cli import main as cli
 from jaxwave.column import chain_sound_speed
-from jaxwave.drive import pulse_scene
+from jaxwave.pulse_drive import pulse_scene
 from jaxwave.io import save_column
 
 

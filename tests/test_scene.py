@@ -42,7 +42,7 @@ def test_bad_groups_are_clear_errors():
 def test_bad_run_arguments_are_clear_errors(monkeypatch):
     mat = jw.Material(2.1e10, 0.25, 3200.0)
     scene = jw.Scene(**_ok())
-    import jaxwave.simulate as sim
+    import jaxwave.engine.runs as sim
     monkeypatch.setattr(sim, "make_engine", lambda *a, **k: pytest.fail("compiled before validating"))
     t_c = float(jw.hertz_collision_time(mat, 0.02, 1.0))
     with pytest.raises(ValueError, match=r"dt must be <= t_c/10 = .* got"):

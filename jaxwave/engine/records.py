@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .layout import Layout
-from .observe import Bins, bin_index, bin_observables
+from .observers import Bins, bin_index, bin_observables
 
 
 @jax.tree_util.register_dataclass
@@ -72,7 +72,7 @@ def contact_loads(layout: Layout) -> Callable:
 
 
 def bins(layout: Layout, n_bins: int, binning: str = "eulerian", control_axis: str | None = None) -> Callable:
-    """The per-bin observables of :mod:`jaxwave.observe` over ``n_bins`` bins:
+    """The per-bin observables of :mod:`jaxwave.engine.observers` over ``n_bins`` bins:
     grains at their current centres ("eulerian") or their start ones
     ("lagrangian"); with ``control_axis`` (a batch's vmap axis), of each
     particle's velocities and energies less those of the batch's member 0."""

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from .layout import Layout, Particles
-from .scene import Kinematic, Slab
+from ..scene import Kinematic, Slab
 from .space import wrap
 
 

@@ -18,8 +18,8 @@ import jax
 import jax.numpy as jnp
 
 from . import vec
-from .contact import hertz_energy, mindlin_force, normal_force
-from .material import Material, effective_modulus
+from .contact_law import hertz_energy, mindlin_force, normal_force
+from ..material import Material, effective_modulus
 from .space import column_space, minimum_image
 
 
@@ -68,7 +68,7 @@ def _row_sums_jvp(primals, tangents):
 
 
 def _pair_terms(material, dt, terms, dr, r_i, r_j, m_eff, v_rel, w_i, w_j, history, with_energy):
-    """Force on i, moment, new history (component tuples, :mod:`jaxwave.vec`),
+    """Force on i, moment, new history (component tuples, :mod:`jaxwave.engine.vec`),
     energy, strain and overlap of a batch of contacts given from i's side
     (``dr = r_i - r_j``). The torque of the tangential force on either
     partner is its lever arm (R - delta / 2) times ``moment`` = -n x F_t."""
@@ -100,7 +100,7 @@ def _lever(radius, overlap):
 def _frictional_pairs(material, dt, terms, rows, gpos, gvel, gw, grad, gmass, history, lateral_width,
                       with_energy):
     """The grain rows of a frictional scene, each contact evaluated once (on
-    the pair list of :func:`jaxwave.neighbors.pair_layout`) and gathered back
+    the pair list of :func:`jaxwave.engine.neighbors.pair_layout`) and gathered back
     into both rows, which are then reduced as in the frictionless kernel.
 
     Returns force, torque (n, 3), the history (n, K, 3) (kept in the slots of
@@ -141,7 +141,7 @@ def _frictionless_rows(material, terms, position, velocity, radius, mass, gpos, 
     """The grain rows of a frictionless scene: force (n, 3), pair energy and
     virial (n,) (None without energies) and the largest strain.
 
-    The same contacts as :func:`_pair_terms`, on components (:mod:`jaxwave.vec`)
+    The same contacts as :func:`_pair_terms`, on components (:mod:`jaxwave.engine.vec`)
     and reduced by one :func:`row_sums`: XLA's CPU backend then evaluates
     each contact once, in one loop with its gathers, where the (..., 3) form
     materialises the gathered rows and evaluates a contact again for each
@@ -232,7 +232,7 @@ def contact_forces(material: Material, dt, terms: Terms, position, velocity, ang
     ``member_inverse_mass`` (M,) is 1 / the mass each member brings to the
     m_eff of its damped contacts (its body's for a Slab, its own for a
     Kinematic body, 0 for an immovable one: ``Kinematic.dashpot_mass``).
-    Rows: ``rows``, the grains' :class:`jaxwave.neighbors.GrainRows` (idx
+    Rows: ``rows``, the grains' :class:`jaxwave.engine.neighbors.GrainRows` (idx
     (n_grains, K)), and ``body_idx`` (M, K_b), both padded with ``n_grains``. ``lateral_width``: the period of
     x and z, m (None: not periodic).
     """

@@ -1,9 +1,9 @@
 """Velocity Verlet (as LAMMPS ``nve/sphere``) as a pair of pure functions.
 
-:func:`verlet` composes a force function (:mod:`jaxwave.loads`), the
-group drives (:mod:`jaxwave.anchors`), the neighbour rows
-(:mod:`jaxwave.rows`) and, optionally, a velocity steering (FIRE,
-:mod:`jaxwave.fire`) into ``init_fn, step_fn`` in the manner of
+:func:`verlet` composes a force function (:mod:`jaxwave.engine.loads`), the
+group drives (:mod:`jaxwave.engine.groups`), the neighbour rows
+(:mod:`jaxwave.engine.rows`) and, optionally, a velocity steering (FIRE,
+:mod:`jaxwave.engine.fire`) into ``init_fn, step_fn`` in the manner of
 ``jax_md.simulate.nve``. One step, with F(t) known from the previous step:
 
     v(t + dt/2) = v(t) + dt/2 F(t)/m;  x(t + dt) = x(t) + dt v(t + dt/2)
@@ -22,7 +22,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .anchors import Drives
+from .groups import Drives
 from .fire import Fire
 from .layout import Layout, Particles, body_masses
 from .loads import ContactInputs
@@ -60,7 +60,7 @@ class State:
 
     position, velocity, force: (N, 3) m, m/s, N. rotation: :class:`Rotation`
     (None without friction). bodies: :class:`Bodies`. contacts: the
-    neighbour rows and Mindlin histories (:class:`jaxwave.rows.ContactMemory`).
+    neighbour rows and Mindlin histories (:class:`jaxwave.engine.rows.ContactMemory`).
     fire: (2,) FIRE state (None without minimisation). step: steps taken.
     error: (3,) int32 ``[first bad step or -1, particle, kind]``.
     """

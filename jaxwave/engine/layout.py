@@ -2,7 +2,7 @@
 
 Internal order: free grains, driven grains, rigid-body members. The grains
 (free or driven) come first, as the force kernel expects
-(:class:`~jaxwave.forces.Terms`), and the anchored particles (the members
+(:class:`~jaxwave.engine.forces.Terms`), and the anchored particles (the members
 of every group) are one contiguous tail. A :class:`Layout` holds what the
 compiled step needs to know about a scene's structure; :class:`Particles`
 the per-particle numbers, traced, so one compiled engine serves every
@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .forces import Terms
-from .material import Material
-from .scene import Scene, Slab
+from ..material import Material
+from ..scene import Scene, Slab
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

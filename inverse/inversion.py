@@ -48,12 +48,12 @@ import optax
 
 from jaxwave.column import Column
 from jaxwave.differentiable import differentiable_pulse, fixed_bins_of, forward_gradient
-from jaxwave.drive import KINDS
+from jaxwave.pulse_drive import KINDS
 from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material
-from jaxwave.simulate import BATCH, shard_batch
+from jaxwave.engine.runs import BATCH, shard_batch
 
-from .calibration import t_interval
+from .coverage import t_interval
 
 ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "rho": "density", "mu": "friction",
            "damping": "damping_coefficient", "e": "damping_coefficient", "gamma_t": "tangential_damping"}

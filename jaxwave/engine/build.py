@@ -1,16 +1,16 @@
 """The engine of a scene: the composed pieces, jitted, cached per structure.
 
 ``make_engine(scene, material, dt, ...)`` builds, from the scene's
-:class:`~jaxwave.layout.Layout`, a force function (:mod:`jaxwave.loads`),
-the group drives (:mod:`jaxwave.anchors`), the neighbour rows
-(:mod:`jaxwave.rows`), velocity Verlet (:mod:`jaxwave.verlet`, with FIRE
-from :mod:`jaxwave.fire` for ``scene.minimize``) and an observer
-(:mod:`jaxwave.records`), and returns an :class:`Engine` of pure jitted
+:class:`~jaxwave.engine.layout.Layout`, a force function (:mod:`jaxwave.engine.loads`),
+the group drives (:mod:`jaxwave.engine.groups`), the neighbour rows
+(:mod:`jaxwave.engine.rows`), velocity Verlet (:mod:`jaxwave.engine.verlet`, with FIRE
+from :mod:`jaxwave.engine.fire` for ``scene.minimize``) and an observer
+(:mod:`jaxwave.engine.records`), and returns an :class:`Engine` of pure jitted
 functions: ``init(material, particles, rows, body_rows) -> (State,
 Record)`` and ``chunk(state, material, particles, n_records) -> (State,
 Record)``, a ``lax.scan`` of ``n_records`` records, ``record_every`` steps
 each; it is what ``jit``, ``vmap`` and ``jax.grad`` see.
-:mod:`jaxwave.driver` drives it from the host. An engine holds compiled
+:mod:`jaxwave.engine.loop` drives it from the host. An engine holds compiled
 functions only: nothing a run does changes it.
 """
 
@@ -26,14 +26,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import records
-from .anchors import drives_fn
+from .groups import drives_fn
 from .fire import fire_fn
 from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, particles_of
 from .loads import ContactInputs, contact_forces_fn, force_fn
-from .material import Material
+from ..material import Material
 from .neighbors import GrainRows, clear_cell_list_fns
 from .rows import RowSpec, allocate_bodies, allocate_grains, bound, row_spec
-from .scene import Scene
+from ..scene import Scene
 from .verlet import State, verlet
 
 DTYPES = {"f64": jnp.float64, "f32": jnp.float32}
@@ -70,7 +70,7 @@ class Engine:
 
     def particles(self, scene: Scene, binned=None, bin_width: float = 1.0) -> Particles:
         """The scene's per-particle arrays in this engine's order and dtype
-        (:func:`jaxwave.layout.particles_of`)."""
+        (:func:`jaxwave.engine.layout.particles_of`)."""
         return particles_of(self.layout, scene, binned, bin_width)
 
 
@@ -101,7 +101,7 @@ def engine_keys(scene: Scene, material: Material, dt: float, *, record_every: in
     """(structure, radii) of the engine :func:`make_engine` gives ``scene``
     (same options): what must be equal for two scenes to share it, and the
     largest grain and rigid-member radii it is built for
-    (:func:`jaxwave.rows.bound`; an engine built for larger radii holds the
+    (:func:`jaxwave.engine.rows.bound`; an engine built for larger radii holds the
     contacts of smaller ones)."""
     height = engine_top(scene)
     rigid = scene.rigid_member
@@ -124,7 +124,7 @@ def make_engine(scene: Scene, material: Material, dt: float, *, record_every: in
     scenes that differ only in positions, velocities and radii (same N,
     groups, boundaries, largest radius to 3 digits, domain top to
     ``HEIGHT_STEP``, both rounded up) share one compiled engine.
-    ``binning``, ``subtract_control``: see :class:`jaxwave.observe.BinSpec`
+    ``binning``, ``subtract_control``: see :class:`jaxwave.engine.observers.BinSpec`
     (a control-subtracting engine runs only batched)."""
     structure, radii = engine_keys(scene, material, dt, record_every=record_every, trajectory=trajectory,
                                    n_bins=n_bins, precision=precision, skin=skin,
@@ -207,10 +207,10 @@ def recorded(layout: Layout, init_fn, step_fn, observe, record_every: int):
 
 
 def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None, extra: int = 0) -> GrainRows:
-    """Grain rows sized for ``position`` (:func:`jaxwave.rows.allocate_grains`)."""
+    """Grain rows sized for ``position`` (:func:`jaxwave.engine.rows.allocate_grains`)."""
     return allocate_grains(engine.rows, position, radius, capacity, extra)
 
 
 def allocate_body_rows(engine: Engine, position, pool: int | None = None, width: int | None = None):
-    """Rigid-body member rows (None without bodies; :func:`jaxwave.rows.allocate_bodies`)."""
+    """Rigid-body member rows (None without bodies; :func:`jaxwave.engine.rows.allocate_bodies`)."""
     return allocate_bodies(engine.rows, position, pool, width)

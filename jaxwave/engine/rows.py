@@ -22,7 +22,7 @@ from .layout import Layout
 from .neighbors import (BodyPairs, GrainRows, allocate_body_pairs, allocate_grain_rows, grain_neighbor_fns,
                         rebuild_body_pairs, rebuild_grain_rows, remap_history, update_body_pairs,
                         update_grain_rows)
-from .scene import Scene
+from ..scene import Scene
 from .space import column_space
 
 

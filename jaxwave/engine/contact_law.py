@@ -19,7 +19,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import vec
-from .material import Material, effective_modulus, effective_shear_modulus
+from ..material import Material, effective_modulus, effective_shear_modulus
 
 
 def _safe_sqrt(x, touching):
@@ -99,7 +99,7 @@ def mindlin_force(material: Material, overlap, r_eff, m_eff, normal, contact_vel
     xi is reset to -(F_t + eta_t v_t) / k_t. Contacts that are not touching
     have zero force and zero history.
 
-    Vectors are component tuples (:mod:`jaxwave.vec`) of arrays shaped like
+    Vectors are component tuples (:mod:`jaxwave.engine.vec`) of arrays shaped like
     ``overlap``: XLA fuses the whole chain into a few loops over the contacts.
 
     Args:

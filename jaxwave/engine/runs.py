@@ -1,7 +1,7 @@
 """``run`` and ``run_batch``: a scene (or a batch of scenes) through time.
 
 Both run the engine's jitted ``lax.scan`` chunks through the one host loop
-of :mod:`jaxwave.driver`: on a neighbour-row overflow the rows grow and
+of :mod:`jaxwave.engine.loop`: on a neighbour-row overflow the rows grow and
 the chunk runs again from its start, so no returned number was computed on
 an overflowed list. A NaN, or a grain that left the domain (below the
 wall, above ``scene.height``), raises :class:`SimulationError` naming the
@@ -21,14 +21,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from . import checks
-from .driver import chunk_plan, drive
-from .integrate import BATCH, DTYPES, Engine, engine_keys, make_engine
-from .material import Material, hertz_collision_time
+from .. import checks
+from .loop import chunk_plan, drive
+from .build import BATCH, DTYPES, Engine, engine_keys, make_engine
+from ..material import Material, hertz_collision_time
 from .neighbors import neighbor_path
-from .observe import Bins, BinSpec
+from .observers import Bins, BinSpec
 from .rows import grow, grow_batch, start_batch_rows, start_rows
-from .scene import Scene
+from ..scene import Scene
 from .verlet import ERROR_NAN, State
 
 # dt must resolve a collision: at least this many steps per Hertz contact.
@@ -60,7 +60,7 @@ class RunResult:
     gravitational_energy (T,) J; wall_force (T,) N (grains on the wall);
     body_force (T, B) N (grains on each rigid body, along y). With
     ``trajectory=True``: position, velocity, angular_velocity (T, N, 3).
-    With ``bins``: ``bins``, a :class:`~jaxwave.observe.Bins` of (T, n_bins)
+    With ``bins``: ``bins``, a :class:`~jaxwave.engine.observers.Bins` of (T, n_bins)
     arrays.
     Record 0 is the initial state. ``scene``: the final state as a Scene (to
     continue a run); ``state``: the engine state (internal order).
@@ -172,7 +172,7 @@ def run_warnings(result: RunResult, start: Scene, material: Material, dt: float)
 
 
 def bin_options(bins: BinSpec | None) -> dict:
-    """The engine options (:func:`jaxwave.integrate.make_engine`) of ``bins``."""
+    """The engine options (:func:`jaxwave.engine.build.make_engine`) of ``bins``."""
     if bins is None:
         return dict(n_bins=0)
     return dict(n_bins=bins.n_bins, binning=bins.binning, subtract_control=bins.subtract_control)
@@ -218,7 +218,7 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
       neighbor_capacity: force the initial row width (overflow is recovered).
       chunk_steps: steps per jitted chunk (between host checks).
       impact_speed: for the timestep check, m/s (see :func:`check_timestep`).
-      bins: record per-bin observables (:mod:`jaxwave.observe`) at every record.
+      bins: record per-bin observables (:mod:`jaxwave.engine.observers`) at every record.
       rows: start with the shapes of these neighbour rows (``RunResult.rows``
         of a run of the same structure: nothing recompiles); default: rows
         sized from this scene's start. Row widths change the order of the

@@ -1,7 +1,7 @@
 """The force function of a scene: contacts, gravity, background damping, body sums.
 
-:func:`contact_forces_fn` closes the contact kernel of :mod:`jaxwave.forces`
-over the scene's static :class:`~jaxwave.forces.Terms`; :func:`force_fn`
+:func:`contact_forces_fn` closes the contact kernel of :mod:`jaxwave.engine.forces`
+over the scene's static :class:`~jaxwave.engine.forces.Terms`; :func:`force_fn`
 adds what the scene declares on top (gravity along -y, a viscous
 background damping on the free grains) and sums each rigid body's members.
 """
@@ -22,7 +22,7 @@ class ContactInputs(NamedTuple):
 
     position, velocity: (N, 3) m, m/s (the half-step velocity in a step);
     angular_velocity (N, 3) rad/s and the Mindlin histories (m): None without
-    friction. grain_rows: the grains' :class:`~jaxwave.neighbors.GrainRows`
+    friction. grain_rows: the grains' :class:`~jaxwave.engine.neighbors.GrainRows`
     (idx (n_grains, K)); body_idx: (M, K_b)
     member rows (None without bodies).
     """

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .space import column_space
+from .engine.space import column_space
 
 
 def random_packing(n: int, lateral_width: float = 0.15, radius_range=(0.01, 0.015),
