@@ -27,7 +27,7 @@ import numpy as np
 
 import jaxwave as jw
 from jaxwave.pulse import pulses
-from jaxwave.seeds import SEED_PRESSURES, seed_name
+from jaxwave.io import SEED_PRESSURES, seed_name
 
 GRID_AMPLITUDES = np.geomspace(1e-5, 1e-2, 8)     # m, 0.01-10 mm
 FAR_BIN = 7                                        # the measurement window's far bin (numbered from 1)

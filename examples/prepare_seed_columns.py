@@ -18,7 +18,7 @@ from pathlib import Path
 
 from jaxwave.io import read_column, save_column
 from jaxwave.prepare import prepare_column
-from jaxwave.seeds import SEED_PRESSURES, load_column, seed_name
+from jaxwave.io import SEED_PRESSURES, load_column, seed_name
 
 
 def main():

@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 
 from jaxwave.cli import positive
-from jaxwave.seeds import load_column
+from jaxwave.io import load_column
 
 from .inversion import invert_material, parameter_name, read_targets
 

@@ -314,7 +314,7 @@ def _residual_fn(conditions, names, initial: Material, bins):
 
 def _checked(column, targets, params, initial, noise):
     """(parameter names, targets, initial material), validated."""
-    from jaxwave.seeds import load_column
+    from jaxwave.io import load_column
     names = tuple(parameter_name(p) for p in params)
     if not names or len(set(names)) != len(names):
         raise ValueError(f"params must name distinct material parameters, got {params!r}")

@@ -21,7 +21,7 @@ from .prepare import PreparationInterrupted, prepare_column  # noqa: E402
 from .pulse import PulseResult, pulse  # noqa: E402
 from .pulse_spec import PulseSpec  # noqa: E402
 from .scene import Kinematic, Scene, Slab  # noqa: E402
-from .seeds import load_column, load_ensemble, shipped_columns  # noqa: E402
+from .io import load_column, load_ensemble, shipped_columns  # noqa: E402
 from .sweep import TornRowWarning, sweep  # noqa: E402
 from .engine.runs import RunResult, SimulationError, check_timestep, run  # noqa: E402
 

@@ -92,7 +92,7 @@ def _prepare(args):
 
 def _load(args):
     """The column of ``args.column`` (a LAMMPS data file: ``--piston-type``, ``--confining-pressure``)."""
-    from .seeds import load_column
+    from .io import load_column
     return load_column(args.column, piston_type=args.piston_type, confining_pressure=args.confining_pressure)
 
 
@@ -103,7 +103,7 @@ def _info(args):
 def _pulse(args):
     from .checks import output_folder, writable_file
     from .pulse import pulse
-    from .seeds import load_ensemble
+    from .io import load_ensemble
     if args.json not in (None, "-"):
         writable_file(args.json, "--json")
     if args.plots:
@@ -150,7 +150,7 @@ def _columns_at(pressures, out: Path) -> list:
     cached in ``out``) by re-compressing the nearest higher seed."""
     from .io import save_column
     from .prepare import prepare_column
-    from .seeds import SEED_PRESSURES, load_column, seed_name, shipped_columns
+    from .io import SEED_PRESSURES, load_column, seed_name, shipped_columns
     columns = []
     for p in pressures:
         if seed_name(p) in shipped_columns():

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from .column import LL_CHONDRITE
+from .engine.runs import run
 from .material import Material, hertz_collision_time
 from .scene import Scene
-from .engine.runs import run
 
 
 def contact_duration(time, gap):
@@ -59,7 +59,7 @@ def run_pulses(out: Path):
     """The P and S pulses of the demo grid: table rows (with the speeds
     measured below the top bins) and the 1 kPa, 1 mm pulses for the figures."""
     from .pulse import pulses
-    from .seeds import seed_name
+    from .io import seed_name
     from .sweep import result_row
 
     rows, keep = [], {}

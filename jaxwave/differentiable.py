@@ -38,15 +38,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .engine.loop import run_failed, scan_chunks
 from .engine.build import Engine, make_engine
 from .engine.layout import Particles
-from .material import Material
+from .engine.loop import run_failed, scan_chunks
+from .engine.neighbors import start_rows
 from .engine.observers import BinSpec
+from .engine.runs import _particles, bin_options
+from .material import Material
 from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
-from .engine.rows import start_rows
-from .engine.runs import _particles, bin_options
 from .wavespeed import FRONT_LEVEL, arrival_times, received, rise_times, speed_over
 
 ARRIVALS = ("soft", "rise", "rise-fixed")
@@ -153,7 +153,7 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
         raise ValueError(f"arrival must be one of {ARRIVALS}, got {arrival!r}")
     if fixed_bins is not None and arrival != "rise-fixed":
         raise ValueError(f'fixed_bins is an option of arrival="rise-fixed", not of {arrival!r}')
-    from .seeds import load_column
+    from .io import load_column
     from .column import Column
     if not isinstance(column, Column):
         column = load_column(column)
@@ -221,7 +221,7 @@ def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = Non
     (docs/design.md)."""
     pulse_options.setdefault("fixed_bins", fixed_bins_of(bins, pulse_options.get("arrival", "soft")))
     if isinstance(column, (list, tuple)):
-        from .seeds import load_ensemble
+        from .io import load_ensemble
         programs = [differentiable_pulse(c, kind, amplitude, **pulse_options) for c in load_ensemble(list(column))]
 
         def mean(material, amplitude=None, frequency=None):

@@ -20,9 +20,9 @@ from tqdm.auto import tqdm
 
 from .column import (HEIGHT, LL_CHONDRITE, PRECOMPRESSION, RADII, REST_FORCE, REST_PRESSURE, SETTLE_SPEED, WIDTH,
                      Column, lattice_bed, measure_column, piston_layer, residual_force)
+from .engine.runs import run
 from .material import Material, hertz_collision_time
 from .scene import Scene, Slab
-from .engine.runs import run
 
 # Settling: dt (s), background damping (1/s), dashpot restitution, largest impact speed (m/s), steps per segment.
 SETTLE_DT, SETTLE_DAMPING, SETTLE_RESTITUTION, SETTLE_IMPACT, SETTLE_STEPS = 8e-6, 4.0, 0.5, 4.0, 20_000

@@ -42,12 +42,12 @@ import numpy as np
 
 from . import checks
 from .column import Column, _hertz_overlap
-from .pulse_drive import PERIOD, pulse_scene
+from .engine.observers import BinSpec, Bins, bin_index
+from .engine.runs import RunResult, STEPS_PER_COLLISION, diagnose, run, run_batch
 from .ensemble import EnsemblePulse
 from .material import Material, effective_modulus, hertz_collision_time
-from .engine.observers import Bins, BinSpec, bin_index
+from .pulse_drive import PERIOD, pulse_scene
 from .pulse_spec import PulseSpec, pulse_spec
-from .engine.runs import STEPS_PER_COLLISION, RunResult, diagnose, run, run_batch
 from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
 
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
@@ -308,7 +308,7 @@ def pulse(column, kind: str | None = None, amplitude: float | None = None, *, sp
 def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None, progress: bool | None = None,
                    batched: bool | None = None) -> EnsemblePulse:
     """The pulse ``spec`` on each column of ``columns`` (see :func:`pulse`)."""
-    from .seeds import load_ensemble
+    from .io import load_ensemble
     columns = load_ensemble(list(columns))
     if not columns:
         raise ValueError("an ensemble must hold at least one column")
@@ -362,7 +362,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
     """Pulses of one kind and several ``amplitudes`` on one column (the
     other arguments as :func:`pulse`), run as one ``vmap``-batched program
     (``batched``) or one after another."""
-    from .seeds import load_column
+    from .io import load_column
     if not isinstance(column, Column):
         column = load_column(column)
     spec = pulse_spec(spec, kind=kind, **settings)

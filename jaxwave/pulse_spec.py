@@ -17,8 +17,8 @@ import numbers
 import numpy as np
 
 from . import checks
-from .pulse_drive import KINDS, PERIOD, pulse_scene, validate_drive
 from .engine.observers import BINNINGS
+from .pulse_drive import KINDS, PERIOD, pulse_scene, validate_drive
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 BINNING = "eulerian"      # the paper's: see PulseSpec.binning

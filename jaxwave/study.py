@@ -57,7 +57,7 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
     given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
     amplitudes (m) run with ``subtract_control``. Every argument is
     checked (and ``out`` made writable) before the first pulse runs."""
-    from .seeds import seed_name
+    from .io import seed_name
     out = Path(out)
     unknown = [f for f in frictions if f not in FRICTIONS]
     if unknown:
@@ -77,7 +77,7 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
 def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, ensemble, progress,
                  pulse_options) -> dict:
     """One friction setting of :func:`study`: its sweep, then its report."""
-    from .seeds import load_column
+    from .io import load_column
     from .sweep import sweep
     base = load_column(columns[0]).material
     material = dataclasses.replace(base, friction=friction)

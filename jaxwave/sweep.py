@@ -169,7 +169,7 @@ def named_columns(columns, ensemble: bool | int = False) -> list[tuple[str, int,
     named after its first entry, members 0, 1, ...). With ``ensemble``, a
     shipped name stands for its shipped ensemble (its first ``ensemble``
     members if an int; :func:`jaxwave.load_ensemble`)."""
-    from .seeds import load_column, load_ensemble
+    from .io import load_column, load_ensemble
 
     def name_of(c):
         return f"P_c={c.confining_pressure:g}" if isinstance(c, Column) else str(c)

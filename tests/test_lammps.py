@@ -7,7 +7,7 @@ import pytest
 
 from jaxwave.column import chain_column
 from jaxwave.lammps import compare
-from jaxwave.seeds import load_column
+from jaxwave.io import load_column
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(importlib.util.find_spec("lammps") is None, reason="lammps is not installed")]

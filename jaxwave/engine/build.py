@@ -1,11 +1,11 @@
 """The engine of a scene: the composed pieces, jitted, cached per structure.
 
 ``make_engine(scene, material, dt, ...)`` builds, from the scene's
-:class:`~jaxwave.engine.layout.Layout`, a force function (:mod:`jaxwave.engine.loads`),
+:class:`~jaxwave.engine.layout.Layout`, a force function (:mod:`jaxwave.engine.forces`),
 the group drives (:mod:`jaxwave.engine.groups`), the neighbour rows
-(:mod:`jaxwave.engine.rows`), velocity Verlet (:mod:`jaxwave.engine.verlet`, with FIRE
+(:mod:`jaxwave.engine.neighbors`), velocity Verlet (:mod:`jaxwave.engine.verlet`, with FIRE
 from :mod:`jaxwave.engine.fire` for ``scene.minimize``) and an observer
-(:mod:`jaxwave.engine.records`), and returns an :class:`Engine` of pure jitted
+(:mod:`jaxwave.engine.observers`), and returns an :class:`Engine` of pure jitted
 functions: ``init(material, particles, rows, body_rows) -> (State,
 Record)`` and ``chunk(state, material, particles, n_records) -> (State,
 Record)``, a ``lax.scan`` of ``n_records`` records, ``record_every`` steps
@@ -25,15 +25,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import records
-from .groups import drives_fn
-from .fire import fire_fn
-from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, particles_of
-from .loads import ContactInputs, contact_forces_fn, force_fn
 from ..material import Material
-from .neighbors import GrainRows, clear_cell_list_fns
-from .rows import RowSpec, allocate_bodies, allocate_grains, bound, row_spec
 from ..scene import Scene
+from . import observers
+from .fire import fire_fn
+from .forces import ContactInputs, contact_forces_fn, force_fn
+from .groups import drives_fn
+from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, particles_of
+from .neighbors import (GrainRows, RowSpec, allocate_bodies, allocate_grains, bound, clear_cell_list_fns,
+                        row_spec)
 from .verlet import State, verlet
 
 DTYPES = {"f64": jnp.float64, "f32": jnp.float32}
@@ -101,7 +101,7 @@ def engine_keys(scene: Scene, material: Material, dt: float, *, record_every: in
     """(structure, radii) of the engine :func:`make_engine` gives ``scene``
     (same options): what must be equal for two scenes to share it, and the
     largest grain and rigid-member radii it is built for
-    (:func:`jaxwave.engine.rows.bound`; an engine built for larger radii holds the
+    (:func:`jaxwave.engine.neighbors.bound`; an engine built for larger radii holds the
     contacts of smaller ones)."""
     height = engine_top(scene)
     rigid = scene.rigid_member
@@ -142,12 +142,12 @@ def observer_of(layout: Layout, dt: float, trajectory: bool, n_bins: int, binnin
                 subtract_control: bool = False) -> Callable:
     """The observer of a run: energies, contact loads and strain, plus bins
     (``n_bins`` > 0) and the trajectory."""
-    chosen = [records.energies(layout), records.contact_loads(layout)]
+    chosen = [observers.energies(layout), observers.contact_loads(layout)]
     if n_bins:
-        chosen.append(records.bins(layout, n_bins, binning, BATCH if subtract_control else None))
+        chosen.append(observers.bins(layout, n_bins, binning, BATCH if subtract_control else None))
     if trajectory:
-        chosen.append(records.trajectory(layout))
-    return records.observer(dt, *chosen)
+        chosen.append(observers.trajectory(layout))
+    return observers.observer(dt, *chosen)
 
 
 def build_engine(scene: Scene, material: Material, dt: float, record_every: int, trajectory: bool,
@@ -207,10 +207,10 @@ def recorded(layout: Layout, init_fn, step_fn, observe, record_every: int):
 
 
 def allocate_neighbors(engine: Engine, position, radius, capacity: int | None = None, extra: int = 0) -> GrainRows:
-    """Grain rows sized for ``position`` (:func:`jaxwave.engine.rows.allocate_grains`)."""
+    """Grain rows sized for ``position`` (:func:`jaxwave.engine.neighbors.allocate_grains`)."""
     return allocate_grains(engine.rows, position, radius, capacity, extra)
 
 
 def allocate_body_rows(engine: Engine, position, pool: int | None = None, width: int | None = None):
-    """Rigid-body member rows (None without bodies; :func:`jaxwave.engine.rows.allocate_bodies`)."""
+    """Rigid-body member rows (None without bodies; :func:`jaxwave.engine.neighbors.allocate_bodies`)."""
     return allocate_bodies(engine.rows, position, pool, width)

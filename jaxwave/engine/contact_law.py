@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import vec
 from ..material import Material, effective_modulus, effective_shear_modulus
+from . import vec
 
 
 def _safe_sqrt(x, touching):

@@ -16,8 +16,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .layout import Layout, Particles
 from ..scene import Kinematic, Slab
+from .layout import Layout, Particles
 from .space import wrap
 
 

@@ -2,7 +2,7 @@
 
 Internal order: free grains, driven grains, rigid-body members. The grains
 (free or driven) come first, as the force kernel expects
-(:class:`~jaxwave.engine.forces.Terms`), and the anchored particles (the members
+(:class:`Terms`), and the anchored particles (the members
 of every group) are one contiguous tail. A :class:`Layout` holds what the
 compiled step needs to know about a scene's structure; :class:`Particles`
 the per-particle numbers, traced, so one compiled engine serves every
@@ -17,9 +17,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .forces import Terms
 from ..material import Material
 from ..scene import Scene, Slab
+
+
+@dataclasses.dataclass(frozen=True)
+class Terms:
+    """The static shape of a scene's step."""
+
+    n_grains: int           # grains (free or driven) come first in the internal order
+    n_bodies: int           # rigid bodies; their members follow the grains
+    wall: bool
+    frictional: bool
+    damped: bool
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .rows import overflowed
+from .neighbors import overflowed
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -22,13 +22,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .. import checks
-from .loop import chunk_plan, drive
-from .build import BATCH, DTYPES, Engine, engine_keys, make_engine
 from ..material import Material, hertz_collision_time
-from .neighbors import neighbor_path
-from .observers import Bins, BinSpec
-from .rows import grow, grow_batch, start_batch_rows, start_rows
 from ..scene import Scene
+from .build import BATCH, DTYPES, Engine, engine_keys, make_engine
+from .loop import chunk_plan, drive
+from .neighbors import grow, grow_batch, neighbor_path, start_batch_rows, start_rows
+from .observers import BinSpec, Bins
 from .verlet import ERROR_NAN, State
 
 # dt must resolve a collision: at least this many steps per Hertz contact.

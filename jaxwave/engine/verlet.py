@@ -1,8 +1,8 @@
 """Velocity Verlet (as LAMMPS ``nve/sphere``) as a pair of pure functions.
 
-:func:`verlet` composes a force function (:mod:`jaxwave.engine.loads`), the
+:func:`verlet` composes a force function (:mod:`jaxwave.engine.forces`), the
 group drives (:mod:`jaxwave.engine.groups`), the neighbour rows
-(:mod:`jaxwave.engine.rows`) and, optionally, a velocity steering (FIRE,
+(:mod:`jaxwave.engine.neighbors`) and, optionally, a velocity steering (FIRE,
 :mod:`jaxwave.engine.fire`) into ``init_fn, step_fn`` in the manner of
 ``jax_md.simulate.nve``. One step, with F(t) known from the previous step:
 
@@ -22,11 +22,11 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .groups import Drives
 from .fire import Fire
+from .forces import ContactInputs
+from .groups import Drives
 from .layout import Layout, Particles, body_masses
-from .loads import ContactInputs
-from .rows import ContactMemory, RowSpec, update_rows
+from .neighbors import ContactMemory, RowSpec, update_rows
 from .space import column_space
 
 ERROR_NAN, ERROR_ESCAPED = 1, 2   # State.error kinds (0: none)
@@ -60,7 +60,7 @@ class State:
 
     position, velocity, force: (N, 3) m, m/s, N. rotation: :class:`Rotation`
     (None without friction). bodies: :class:`Bodies`. contacts: the
-    neighbour rows and Mindlin histories (:class:`jaxwave.engine.rows.ContactMemory`).
+    neighbour rows and Mindlin histories (:class:`jaxwave.engine.neighbors.ContactMemory`).
     fire: (2,) FIRE state (None without minimisation). step: steps taken.
     error: (3,) int32 ``[first bad step or -1, particle, kind]``.
     """
