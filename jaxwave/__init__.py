@@ -12,6 +12,10 @@ jax.config.update("jax_enable_x64", True)
 # jax-md's O(N^2) neighbour search scatters int64 ids into int32 (its code, harmless).
 warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
 
+from .compile_cache import enable_compilation_cache  # noqa: E402
+
+enable_compilation_cache()
+
 from .checks import ResolutionWarning  # noqa: E402
 from .column import Column  # noqa: E402
 from .engine.contact_law import hertz_energy, hertz_force  # noqa: E402
