@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 import jaxwave as jw
-from jaxwave.engine.build import allocate_neighbors, make_engine
+from jaxwave.engine.build import EngineSpec, allocate_neighbors, make_engine
 from jaxwave.engine.neighbors import neighbor_path
 from jaxwave.random_packing import random_packing
 
@@ -28,7 +28,7 @@ def measure(position, radius, precision, friction, steps, seed=0):
     rng = np.random.default_rng(seed)
     mat = jw.Material(2.1e10, 0.25, 3200.0, friction=friction)
     scene = jw.Scene(position, radius, rng.uniform(-0.01, 0.01, position.shape), lateral_width=0.15, wall=True)
-    engine = make_engine(scene, mat, 1e-6, record_every=4, precision=precision)
+    engine = make_engine(scene, mat, EngineSpec(1e-6, record_every=4, precision=precision))
     mat = mat.astype(engine.dtype)
     particles = engine.particles(scene)
     rows = allocate_neighbors(engine, particles.reference, particles.radius)

@@ -26,7 +26,7 @@ import jax
 
 import jaxwave as jw
 from jaxwave.pulse_drive import pulse_scene
-from jaxwave.engine.build import allocate_body_rows, allocate_neighbors, make_engine
+from jaxwave.engine.build import EngineSpec, allocate_body_rows, allocate_neighbors, make_engine
 from jaxwave.engine.observers import BinSpec
 from jaxwave.engine.runs import _particles
 
@@ -102,7 +102,7 @@ def main():
                                                             friction=args.friction)
     scene = pulse_scene(column, "P", 1e-3)
     bins = BinSpec(25, column.bed_height, column.group == 0)
-    engine = make_engine(scene, material, 1e-6, record_every=RECORD_EVERY, n_bins=bins.n_bins)
+    engine = make_engine(scene, material, EngineSpec(1e-6, RECORD_EVERY).with_bins(bins))
     material = material.astype(engine.dtype)
     particles = _particles(engine, scene, bins)
     rows = allocate_neighbors(engine, particles.reference, particles.radius)

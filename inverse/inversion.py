@@ -48,10 +48,11 @@ import optax
 
 from jaxwave.column import Column
 from jaxwave.differentiable import differentiable_pulse, fixed_bins_of, forward_gradient
-from jaxwave.pulse_drive import KINDS
+from jaxwave.engine.runs import BATCH, shard_batch
 from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material
-from jaxwave.engine.runs import BATCH, shard_batch
+from jaxwave.pulse_drive import KINDS
+from jaxwave.wavespeed import SPEED_BINS
 
 from .coverage import t_interval
 
@@ -417,7 +418,7 @@ def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
                     steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
                     noise: float | None = None,
-                    bins=(16, 7), progress: bool = True, **pulse_options) -> InversionResult:
+                    bins=SPEED_BINS, progress: bool = True, **pulse_options) -> InversionResult:
     """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
 
     Args:

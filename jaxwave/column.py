@@ -30,7 +30,7 @@ import dataclasses
 import numpy as np
 
 from .engine.contact_law import hertz_force
-from .material import Material, effective_modulus
+from .material import Material, effective_modulus, effective_radius
 from .scene import near_pairs
 
 WIDTH = 0.15            # m, the paper's cross-section
@@ -257,7 +257,7 @@ def chain_column(pressure: float, n_layers: int = 40, n_side: int = 3, radius: f
     rp = radius / 4
     step = 2 * radius - _hertz_overlap(force, radius / 2, e_eff)
     y = radius - _hertz_overlap(force, radius, e_eff) + step * np.arange(n_layers)
-    y_piston = y[-1] + radius + rp - _hertz_overlap(force, radius * rp / (radius + rp), e_eff)
+    y_piston = y[-1] + radius + rp - _hertz_overlap(force, effective_radius(radius, rp), e_eff)
     across = (np.arange(n_side) + 0.5) * a
     xs, zs = np.meshgrid(across, across, indexing="ij")
     xs, zs = xs.reshape(-1), zs.reshape(-1)

@@ -38,16 +38,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .engine.build import Engine, make_engine
+from .engine.build import Engine, EngineSpec, make_engine
 from .engine.layout import Particles
 from .engine.loop import run_failed, scan_chunks
 from .engine.neighbors import start_rows
 from .engine.observers import BinSpec
-from .engine.runs import _particles, bin_options
+from .engine.runs import _particles
 from .material import Material
 from .pulse import PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
-from .wavespeed import FRONT_LEVEL, arrival_times, received, rise_times, speed_over
+from .wavespeed import FRONT_LEVEL, SPEED_BINS, arrival_times, received, rise_times, speed_over
 
 ARRIVALS = ("soft", "rise", "rise-fixed")
 
@@ -80,7 +80,7 @@ class DifferentiablePulse:
     def time(self) -> np.ndarray:
         """(T,) s of the records."""
         n = 1 + self.n_chunks * self.records_per_chunk
-        return np.arange(n) * self.engine.record_every * self.engine.dt
+        return np.arange(n) * self.engine.spec.record_every * self.engine.dt
 
     def _drives(self, amplitude, frequency):
         drives = []
@@ -124,12 +124,12 @@ class DifferentiablePulse:
             t = arrival_times(time, ke, self.arrival)
         return jnp.where(failed, jnp.nan, t)
 
-    def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
+    def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=SPEED_BINS, axis_name=None):
         """m/s over ``bins`` (:func:`jaxwave.wavespeed.speed_over`: two bin
         numbers, more, or "fit")."""
         return self.speed_of(self.arrival_times(material, amplitude, frequency, axis_name), bins)
 
-    def speed_of(self, arrivals, bins=(16, 7)):
+    def speed_of(self, arrivals, bins=SPEED_BINS):
         """m/s of ``arrivals`` (n_bins,) over ``bins`` (as :meth:`wave_speed`)."""
         return speed_over(arrivals, self.reference.bed_height, bins)
 
@@ -165,8 +165,8 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     if spec.subtract_control:
         raise ValueError("subtract_control is not an option of differentiable pulses")
     bins = BinSpec(spec.n_bins, column.bed_height, column.group == 0, spec.binning)
-    engine = make_engine(scene, reference.material, spec.dt, record_every=spec.record_every,
-                         precision=spec.precision, skin=spec.skin, **bin_options(bins))
+    options = EngineSpec(spec.dt, spec.record_every, precision=spec.precision, skin=spec.skin)
+    engine = make_engine(scene, reference.material, options.with_bins(bins))
     particles = _particles(engine, scene, bins)
     rows, body_rows = start_rows(engine.rows, particles.reference, particles.radius, reference.run.rows)
     n_records = spec.n_steps // spec.record_every
@@ -203,7 +203,7 @@ def fixed_bins_of(bins, arrival: str):
     return None if arrival != "rise-fixed" or isinstance(bins, str) else tuple(bins)
 
 
-def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = None, *, bins=(16, 7),
+def wave_speed_fn(column, kind: str | None = None, amplitude: float | None = None, *, bins=SPEED_BINS,
                   **pulse_options):
     """``f(material, amplitude=None, frequency=None) -> wave speed`` (m/s) of
     the pulse ``jaxwave.pulse(column, kind, amplitude, **pulse_options)``,

@@ -1,15 +1,16 @@
-"""Figures, written to files with matplotlib (no screen needed)."""
+"""Figures, written to files with matplotlib (no screen needed).
+
+Each figure is a :class:`matplotlib.figure.Figure` drawn on its own canvas,
+without pyplot, so importing jaxwave never changes matplotlib's backend.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
 import matplotlib.ticker
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 
 def _label_log_axis(axis, plain: bool = False):
@@ -33,7 +34,8 @@ def plot_energies(res, path: Path) -> Path:
     b = res.bins
     tke, rke, ippe, wppe = (x.sum(1) for x in (b.tke, b.rke, b.ippe, b.wppe))
     ke, pe = tke + rke, ippe + wppe
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig = Figure(figsize=(6.4, 4.2))
+    ax = fig.subplots()
     t = res.time * 1e3
     for y, label, style in [(ke + pe, "TE", "k-"), (ke, "KE", "C0-"), (pe, "PE", "C3-"), (tke, "TKE", "C0--"),
                             (rke, "RKE", "C2:"), (ippe, "IPPE", "C3--"), (wppe, "WPPE", "C1:")]:
@@ -44,14 +46,14 @@ def plot_energies(res, path: Path) -> Path:
     ax.legend(ncol=2, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
     return path
 
 
 def plot_envelopes(results, path: Path) -> Path:
     """Paper Fig. 6: per bin, the largest |v_x|, |v_y|, |v_z| over the run,
     normalised by the largest of all; one panel per result (P, S side by side)."""
-    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), sharey=True, squeeze=False)
+    fig = Figure(figsize=(5 * len(results), 4))
+    axes = fig.subplots(1, len(results), sharey=True, squeeze=False)
     for ax, res in zip(axes[0], results):
         envelope = res.bins.vmax.max(0)                    # (n_bins, 3)
         envelope = envelope / envelope.max()
@@ -64,7 +66,6 @@ def plot_envelopes(results, path: Path) -> Path:
     axes[0, 0].set_ylabel("max |v| / max over bins and axes")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
     return path
 
 
@@ -87,7 +88,8 @@ def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_
     """Paper Figs. 4 (P) and 5 (S): wave speed against confining pressure, one
     series per amplitude; error bars where the rows carry ``<key>_error``
     (ensemble tables: the standard error of the mean over packings)."""
-    fig, ax = plt.subplots(figsize=(7.6, 4.4))
+    fig = Figure(figsize=(7.6, 4.4))
+    ax = fig.subplots()
     for amplitude, (p, v, err) in _series(rows, kind, key).items():
         ax.errorbar(p, v, yerr=err if err.any() else None, fmt="o-", capsize=3, label=f"A = {amplitude * 1e3:g} mm")
     ax.set_xscale("log")
@@ -98,7 +100,6 @@ def plot_speed_vs_confining(rows, kind: str, path: Path, key: str = "wave_speed_
         ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))   # beside the curves, not on them
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
     return path
 
 
@@ -106,7 +107,8 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
     """Paper Fig. 7: log-log wave speed against stable pressure, P and S, with
     the fitted power laws ``fits`` {kind: PowerLawFit}; error bars (both
     axes) where the rows carry ``<key>_error`` and ``stable_pressure_error``."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig = Figure(figsize=(6.4, 4.4))
+    ax = fig.subplots()
     markers = {"P": "o", "S": "s"}
     for kind, colour in (("P", "C3"), ("S", "C0")):
         pts = np.array([(r["stable_pressure"], r[key], _error(r, "stable_pressure"), _error(r, key)) for r in rows
@@ -134,7 +136,6 @@ def plot_speed_vs_stable(rows, fits: dict, path: Path, key: str = "wave_speed_fi
     ax.set_title("Wave speed vs stable pressure")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
     return path
 
 
@@ -145,7 +146,8 @@ def plot_compression(rows, trend, prefactor: float, path: Path, free_fit=None, k
     (2022) trend ``trend(P_c, u)`` -> v (m/s) for each u (dashed; its
     prefactor C = ``prefactor`` m/s Pa^(-1/6), fitted). ``free_fit``: a
     PowerLawFit of v against P_c + P_ind, quoted in the legend."""
-    fig, ax = plt.subplots(figsize=(9.0, 4.4))
+    fig = Figure(figsize=(9.0, 4.4))
+    ax = fig.subplots()
     p_all = np.array([r["confining_pressure"] for r in rows])
     curve = np.geomspace(p_all.min() / 3, p_all.max() * 3, 100)
     for i, u in enumerate(sorted({r["amplitude"] for r in rows})):
@@ -167,5 +169,4 @@ def plot_compression(rows, trend, prefactor: float, path: Path, free_fit=None, k
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
     return path

@@ -48,10 +48,9 @@ from .ensemble import EnsemblePulse
 from .material import Material, effective_modulus, hertz_collision_time
 from .pulse_drive import PERIOD, pulse_scene
 from .pulse_spec import PulseSpec, pulse_spec
-from .wavespeed import FRONT_LEVEL, THRESHOLD, arrival_times, speed_between, speed_fit
+from .wavespeed import FRONT_LEVEL, SPEED_BINS, THRESHOLD, arrival_times, speed_between, speed_fit
 
 WINDOW = (7, 16)          # bins (from 1) of the measurement window
-SPEED_BINS = (16, 7)      # bins (from 1) of the default wave speed
 TOP_BINS = 6              # the top bins (20-25 of 25: the driven grains and the S drive's near field)
 MIN_BINS = 3              # reached bins below the top bins that speed_below_top needs
 
@@ -301,8 +300,9 @@ def pulse(column, kind: str | None = None, amplitude: float | None = None, *, sp
     spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
     if isinstance(column, (list, tuple)):
         return ensemble_pulse(column, spec, material=material, progress=progress, batched=batched)
-    return pulses(column, spec.kind, [spec.amplitude], spec=spec, material=material, progress=progress,
-                  batched=False)[0]
+    column = _loaded(column)
+    _check_pulses(column, spec, material, batched=False)
+    return _pulses(column, [spec], material, progress, batched=False)[0]
 
 
 def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None, progress: bool | None = None,
@@ -312,26 +312,20 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     columns = load_ensemble(list(columns))
     if not columns:
         raise ValueError("an ensemble must hold at least one column")
-    for column in columns:
-        check_pulse_on_column(column, spec, material)
-        check_precision(column, spec.precision, material)
-    if batched is None:
-        batched = jax.default_backend() != "cpu"
     materials = {material_key(column.material if material is None else material) for column in columns}
-    if spec.subtract_control or len(materials) > 1 or len(columns) == 1:
-        return EnsemblePulse(tuple(pulses(column, spec=spec, amplitudes=[spec.amplitude], material=material,
-                                          progress=progress, batched=False)[0] for column in columns))
+    one_by_one = spec.subtract_control or len(materials) > 1 or len(columns) == 1
+    batched = (jax.default_backend() != "cpu" if batched is None else batched) and not one_by_one
+    for column in columns:
+        _check_pulses(column, spec, material, batched)
+    if one_by_one:
+        return EnsemblePulse(tuple(_pulses(column, [spec], material, progress, batched=False)[0]
+                                   for column in columns))
     material = columns[0].material if material is None else material
     scenes = [spec.scene(column) for column in columns]
     top = max(float(scene.height) for scene in scenes)            # one domain: the members share an engine
-    scenes = [dataclasses.replace(scene, height=top) for scene in scenes]
+    scenes = [scene.with_height(top) for scene in scenes]
     bins = [_bin_spec(column, spec) for column in columns]
-    if not batched:
-        runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin,
-                    **_run_options(spec, spec.amplitude, b, progress)) for scene, b in zip(scenes, bins)]
-    else:
-        runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every,
-                         **_run_options(spec, spec.amplitude, bins, progress))
+    runs = _run_scenes(scenes, material, spec, bins, _run_options(spec, spec.amplitude, progress), batched)
     return EnsemblePulse(tuple(_result(spec, column, material, res, (res.body_force[:, 0], res.wall_force))
                                for column, res in zip(columns, runs)))
 
@@ -341,13 +335,37 @@ def material_key(material: Material) -> tuple:
     return tuple(str(getattr(material, f.name)) for f in dataclasses.fields(material))
 
 
+def _loaded(column) -> Column:
+    """``column``, or the shipped column or file it names."""
+    from .io import load_column
+    return column if isinstance(column, Column) else load_column(column)
+
+
+def _check_pulses(column: Column, spec: PulseSpec, material: Material | None, batched: bool):
+    """Every check of pulses ``spec`` on ``column`` (before anything compiles)."""
+    if (batched or spec.subtract_control) and spec.skin is not None:
+        raise ValueError("skin is not an option of batched pulses or of subtract_control (they use the default)")
+    check_pulse_on_column(column, spec, material)
+    check_precision(column, spec.precision, material)
+
+
 def _bin_spec(column: Column, spec: PulseSpec) -> BinSpec:
     return BinSpec(spec.n_bins, column.bed_height, column.group == 0, spec.binning, spec.subtract_control)
 
 
-def _run_options(spec: PulseSpec, largest_amplitude: float, bins, progress) -> dict:
+def _run_options(spec: PulseSpec, largest_amplitude: float, progress) -> dict:
     fastest = drive_speed(spec.kind, largest_amplitude, spec.period)
-    return dict(precision=spec.precision, bins=bins, impact_speed=max(1.0, 2 * fastest), progress=progress)
+    return dict(precision=spec.precision, impact_speed=max(1.0, 2 * fastest), progress=progress)
+
+
+def _run_scenes(scenes, material: Material, spec: PulseSpec, bins, options: dict, batched: bool):
+    """The runs of ``scenes`` (one structure; ``bins`` one BinSpec or one per
+    scene): one ``vmap``-batched program, or one run after another."""
+    if batched:
+        return run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every, bins=bins, **options)
+    per_scene = bins if isinstance(bins, list) else [bins] * len(scenes)
+    return [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, bins=b, **options)
+            for scene, b in zip(scenes, per_scene)]
 
 
 def _result(spec: PulseSpec, column: Column, material: Material, res: RunResult, forces) -> PulseResult:
@@ -362,32 +380,32 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
     """Pulses of one kind and several ``amplitudes`` on one column (the
     other arguments as :func:`pulse`), run as one ``vmap``-batched program
     (``batched``) or one after another."""
-    from .io import load_column
-    if not isinstance(column, Column):
-        column = load_column(column)
-    spec = pulse_spec(spec, kind=kind, **settings)
-    specs = [spec.replace(amplitude=checks.number("amplitude", a, "m, or m/s for a compression"))
-             for a in np.atleast_1d(amplitudes)]
-    check_pulse_on_column(column, spec, material)
-    check_precision(column, spec.precision, material)
+    amplitudes = np.atleast_1d(amplitudes)
+    if amplitudes.size == 0:
+        raise ValueError("amplitudes must hold at least one amplitude")
+    specs = [pulse_spec(spec, kind=kind, amplitude=a.item(), **settings) for a in amplitudes]
+    column = _loaded(column)
+    _check_pulses(column, specs[0], material, batched)
+    return _pulses(column, specs, material, progress, batched)
+
+
+def _pulses(column: Column, specs, material: Material | None, progress, batched: bool) -> list[PulseResult]:
+    """Pulses ``specs`` (one kind and structure, checked) on ``column``."""
+    spec = specs[0]
     material = column.material if material is None else material
-    options = _run_options(spec, max(s.amplitude for s in specs), _bin_spec(column, spec), progress)
+    options = _run_options(spec, max(s.amplitude for s in specs), progress)
+    bins = _bin_spec(column, spec)
     scenes = [s.scene(column) for s in specs]
-    if (batched or spec.subtract_control) and spec.skin is not None:
-        raise ValueError("skin is not an option of batched pulses or of subtract_control (they use the default)")
     if spec.subtract_control:
         control = [pulse_scene(column, spec.kind, 0.0, spec.period, spec.n_periods, spec.shear_depth, spec.dt)]
         runs, forces = [], []
         for batch in ([scenes] if batched else [[scene] for scene in scenes]):
-            members = run_batch(control + batch, material, spec.dt, spec.n_steps, spec.record_every, **options)
+            members = run_batch(control + batch, material, spec.dt, spec.n_steps, spec.record_every, bins=bins,
+                                **options)
             runs += members[1:]
             forces += [_force_differences(res, members[0]) for res in members[1:]]
     else:
-        if batched:
-            runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every, **options)
-        else:
-            runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, **options)
-                    for scene in scenes]
+        runs = _run_scenes(scenes, material, spec, bins, options, batched)
         forces = [(res.body_force[:, 0], res.wall_force) for res in runs]
     return [_result(s, column, material, res, f) for s, res, f in zip(specs, runs, forces)]
 

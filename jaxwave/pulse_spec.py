@@ -79,7 +79,8 @@ class PulseSpec:
 
 def pulse_spec(spec: PulseSpec | None = None, **settings) -> PulseSpec:
     """``spec`` (default :class:`PulseSpec`) with ``settings`` (its field
-    names) replaced; None values of ``kind`` and ``amplitude`` keep the spec's."""
+    names) replaced; None values of ``kind`` and ``amplitude`` keep the spec's.
+    The result is checked once, as it is made."""
     names = {f.name for f in dataclasses.fields(PulseSpec)}
     unknown = sorted(set(settings) - names)
     if unknown:
@@ -87,7 +88,9 @@ def pulse_spec(spec: PulseSpec | None = None, **settings) -> PulseSpec:
     for name in ("kind", "amplitude"):
         if settings.get(name, 0) is None:
             del settings[name]
-    return dataclasses.replace(PulseSpec() if spec is None else spec, **settings)
+    if spec is None:
+        return PulseSpec(**settings)
+    return dataclasses.replace(spec, **settings) if settings else spec
 
 
 def check_fields(spec):

@@ -8,6 +8,7 @@ background damping, drives, bodies) are compiled into its step.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import numbers
 from typing import Callable, Union
@@ -15,6 +16,7 @@ from typing import Callable, Union
 import numpy as np
 
 from .checks import integer_ids, non_negative, number
+from .material import effective_radius
 
 # Beyond delta / R_eff = 0.1 the Hertz half-space assumptions no longer hold.
 MAX_RELATIVE_OVERLAP = 0.1
@@ -232,6 +234,15 @@ class Scene:
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)
 
+    def with_height(self, height: float) -> "Scene":
+        """This scene with its domain top at ``height`` (m), checked against the
+        highest grain only: the rest of the scene was validated when it was made."""
+        if not number("height", height, "m") > self.position[:, 1].max():
+            raise ValueError(f"height must be above the highest grain ({self.position[:, 1].max()} m), got {height}")
+        scene = copy.copy(self)
+        object.__setattr__(scene, "height", float(height))
+        return scene
+
 
 def max_relative_overlap(scene: Scene):
     """Largest delta / R_eff over grain pairs and wall contacts (numpy, no
@@ -245,7 +256,7 @@ def max_relative_overlap(scene: Scene):
         i = int(np.argmax(rel))
         best = (float(rel[i]), i, -1)
     for a, b, dist in near_pairs(pos, rad, scene.lateral_width):
-        r_eff = rad[a] * rad[b] / (rad[a] + rad[b])
+        r_eff = effective_radius(rad[a], rad[b])
         rel = (rad[a] + rad[b] - dist) / r_eff
         rel[(body[a] >= 0) & (body[a] == body[b])] = 0.0
         m = int(np.argmax(rel))

@@ -40,6 +40,8 @@ JUMP = 3.0              # a delay this many times the mean delay above it ends t
 FRONT_LEVEL = 0.5       # of a step front's kinetic-energy plateau
 RISE_LEVEL = 0.5        # "rise": the first crossing of this fraction of the bin's own peak energy
 
+SPEED_BINS = (16, 7)   # bins (from 1) of the default wave speed, nine bin widths apart
+
 
 def received(energy, threshold: float = THRESHOLD):
     """(n_bins,) bool: bins whose largest energy is above ``threshold`` times
@@ -131,7 +133,7 @@ def bin_centres(n_bins: int, height: float):
     return (jnp.arange(n_bins) + 0.5) * (height / n_bins)
 
 
-def speed_between(arrivals, height: float, bins=(16, 7)):
+def speed_between(arrivals, height: float, bins=SPEED_BINS):
     """Wave speed (m/s) from the arrival times (n_bins,) of two bins
     (numbered from 1): their centre distance over the time between them."""
     n_bins = arrivals.shape[0]

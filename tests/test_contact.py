@@ -7,7 +7,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.engine.contact_law import hertz_energy, hertz_force
-from jaxwave.engine.build import allocate_neighbors, make_engine
+from jaxwave.engine.build import EngineSpec, allocate_neighbors, make_engine
 from conftest import jittered_lattice
 
 
@@ -15,7 +15,7 @@ def _cluster(material, wall=True):
     # The bottom layer's larger grains press on the wall (overlap <= 0.06 R).
     pos, rad = jittered_lattice(shape=(5, 4, 5), lift=-0.0005 if wall else 0.0, seed=3)
     scene = jw.Scene(pos, rad, lateral_width=0.12, wall=wall)
-    engine = make_engine(scene, material, 1e-6)
+    engine = make_engine(scene, material, EngineSpec(1e-6))
     particles = engine.particles(scene)
     x = particles.reference
     rows = allocate_neighbors(engine, x, particles.radius)

@@ -1,6 +1,7 @@
 """The engine of a scene: the composed pieces, jitted, cached per structure.
 
-``make_engine(scene, material, dt, ...)`` builds, from the scene's
+``make_engine(scene, material, spec)`` builds, for the options of an
+:class:`EngineSpec`, from the scene's
 :class:`~jaxwave.engine.layout.Layout`, a force function (:mod:`jaxwave.engine.forces`),
 the group drives (:mod:`jaxwave.engine.groups`), the neighbour rows
 (:mod:`jaxwave.engine.neighbors`), velocity Verlet (:mod:`jaxwave.engine.verlet`, with FIRE
@@ -32,6 +33,7 @@ from .fire import fire_fn
 from .forces import ContactInputs, contact_forces_fn, force_fn
 from .groups import drives_fn
 from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, particles_of
+from .observers import BinSpec
 from .neighbors import (GrainRows, RowSpec, allocate_bodies, allocate_grains, bound, clear_cell_list_fns,
                         row_spec)
 from .verlet import State, verlet
@@ -49,24 +51,16 @@ class Engine:
 
     layout: Layout
     rows: RowSpec
-    dt: float
-    record_every: int
-    trajectory: bool
-    n_bins: int
+    spec: EngineSpec
     init: Callable
     chunk: Callable
     batch_init: Callable
     batch_chunk: Callable
     forces: Callable             # (inputs, material, particles, mass, with_energy) -> Contacts
 
-    terms = property(lambda self: self.layout.terms)
+    dt = property(lambda self: self.spec.dt)
     dtype = property(lambda self: self.layout.dtype)
     order = property(lambda self: self.layout.order)
-    skin = property(lambda self: self.rows.skin)
-    cutoff = property(lambda self: self.rows.cutoff)
-    body_reach = property(lambda self: self.rows.body_reach)
-    neighbor_fns = property(lambda self: self.rows.neighbor_fns)
-    displacement = property(lambda self: self.rows.displacement)
 
     def particles(self, scene: Scene, binned=None, bin_width: float = 1.0) -> Particles:
         """The scene's per-particle arrays in this engine's order and dtype
@@ -94,75 +88,89 @@ def engine_top(scene: Scene) -> float:
     return math.ceil(scene.height / HEIGHT_STEP - 1e-9) * HEIGHT_STEP
 
 
-def engine_keys(scene: Scene, material: Material, dt: float, *, record_every: int = 1, trajectory: bool = False,
-                n_bins: int = 0, precision: str = "f64", skin: float | None = None,
-                capacity_multiplier: float = 1.25, binning: str = "eulerian",
-                subtract_control: bool = False) -> tuple[tuple, tuple]:
-    """(structure, radii) of the engine :func:`make_engine` gives ``scene``
-    (same options): what must be equal for two scenes to share it, and the
-    largest grain and rigid-member radii it is built for
-    (:func:`jaxwave.engine.neighbors.bound`; an engine built for larger radii holds the
-    contacts of smaller ones)."""
-    height = engine_top(scene)
+@dataclasses.dataclass(frozen=True)
+class EngineSpec:
+    """The options an engine is compiled for, besides the scene's structure:
+    frozen and hashable, the builder's input and (with the structure) the
+    engine cache's key.
+
+    dt: s. record_every: steps per record. trajectory: record positions and
+    velocities. precision: "f64" or "f32". skin: neighbour skin, m (None:
+    :func:`jaxwave.engine.neighbors.row_spec`'s default). capacity_multiplier:
+    the head room of a freshly sized neighbour row. n_bins, binning,
+    subtract_control: the bins recorded (n_bins = 0: none; see
+    :class:`jaxwave.engine.observers.BinSpec`; a control-subtracting engine
+    runs only batched).
+    """
+
+    dt: float
+    record_every: int = 1
+    trajectory: bool = False
+    precision: str = "f64"
+    skin: float | None = None
+    capacity_multiplier: float = 1.25
+    n_bins: int = 0
+    binning: str = "eulerian"
+    subtract_control: bool = False
+
+    def with_bins(self, bins: BinSpec | None) -> EngineSpec:
+        """This spec recording the bins of ``bins`` (None: no bins)."""
+        if bins is None:
+            return dataclasses.replace(self, n_bins=0, binning="eulerian", subtract_control=False)
+        return dataclasses.replace(self, n_bins=bins.n_bins, binning=bins.binning,
+                                   subtract_control=bins.subtract_control)
+
+
+def scene_structure(scene: Scene, material: Material) -> tuple[tuple, tuple]:
+    """(structure, radii) of ``scene`` under ``material``: what must be equal
+    for two scenes to share an engine, and the largest grain and rigid-member
+    radii it is built for (:func:`jaxwave.engine.neighbors.bound`; an engine
+    built for larger radii holds the contacts of smaller ones)."""
     rigid = scene.rigid_member
     r_grains = scene.radius[~rigid] if (~rigid).any() else scene.radius
     lo = min(0.0, float(scene.position[:, 1].min()))
     span = tuple(np.round(np.ptp(scene.position, axis=0), 6)) if scene.lateral_width is None else None
     structure = (scene.n_particles, scene.group.tobytes(), scene.groups, scene.wall, scene.lateral_width,
-                 float(scene.gravity), float(scene.background_damping), height, scene.minimize, lo, span,
-                 scene.lateral_bounds, material.damping, material.frictional, float(dt), record_every, trajectory,
-                 n_bins, precision, skin, capacity_multiplier, binning, subtract_control)
+                 float(scene.gravity), float(scene.background_damping), engine_top(scene), scene.minimize, lo,
+                 span, scene.lateral_bounds, material.damping, material.frictional)
     radii = (bound(float(r_grains.max())), bound(float(scene.radius[rigid].max())) if rigid.any() else 0.0)
     return structure, radii
 
 
-def make_engine(scene: Scene, material: Material, dt: float, *, record_every: int = 1,
-                trajectory: bool = False, n_bins: int = 0, precision: str = "f64", skin: float | None = None,
-                capacity_multiplier: float = 1.25, binning: str = "eulerian",
-                subtract_control: bool = False) -> Engine:
-    """The engine of ``scene``'s structure (see module docstring), cached:
-    scenes that differ only in positions, velocities and radii (same N,
-    groups, boundaries, largest radius to 3 digits, domain top to
-    ``HEIGHT_STEP``, both rounded up) share one compiled engine.
-    ``binning``, ``subtract_control``: see :class:`jaxwave.engine.observers.BinSpec`
-    (a control-subtracting engine runs only batched)."""
-    structure, radii = engine_keys(scene, material, dt, record_every=record_every, trajectory=trajectory,
-                                   n_bins=n_bins, precision=precision, skin=skin,
-                                   capacity_multiplier=capacity_multiplier, binning=binning,
-                                   subtract_control=subtract_control)
-    key = structure + radii
-    scene = dataclasses.replace(scene, height=engine_top(scene))
+def make_engine(scene: Scene, material: Material, spec: EngineSpec) -> Engine:
+    """The engine of ``scene``'s structure under ``spec`` (see module
+    docstring), cached: scenes that differ only in positions, velocities and
+    radii (same N, groups, boundaries, largest radius to 3 digits, domain top
+    to ``HEIGHT_STEP``, both rounded up) share one compiled engine."""
+    structure, radii = scene_structure(scene, material)
+    key = (structure, radii, spec)
     if key not in _ENGINES:
-        _ENGINES[key] = build_engine(scene, material, dt, record_every, trajectory, n_bins, precision, skin,
-                                     capacity_multiplier, binning, subtract_control)
+        _ENGINES[key] = build_engine(scene.with_height(engine_top(scene)), material, spec)
     return _ENGINES[key]
 
 
-def observer_of(layout: Layout, dt: float, trajectory: bool, n_bins: int, binning: str = "eulerian",
-                subtract_control: bool = False) -> Callable:
+def observer_of(layout: Layout, spec: EngineSpec) -> Callable:
     """The observer of a run: energies, contact loads and strain, plus bins
-    (``n_bins`` > 0) and the trajectory."""
+    (``spec.n_bins`` > 0) and the trajectory."""
     chosen = [observers.energies(layout), observers.contact_loads(layout)]
-    if n_bins:
-        chosen.append(observers.bins(layout, n_bins, binning, BATCH if subtract_control else None))
-    if trajectory:
+    if spec.n_bins:
+        chosen.append(observers.bins(layout, spec.n_bins, spec.binning, BATCH if spec.subtract_control else None))
+    if spec.trajectory:
         chosen.append(observers.trajectory(layout))
-    return observers.observer(dt, *chosen)
+    return observers.observer(spec.dt, *chosen)
 
 
-def build_engine(scene: Scene, material: Material, dt: float, record_every: int, trajectory: bool,
-                 n_bins: int, precision: str, skin: float | None, capacity_multiplier: float,
-                 binning: str = "eulerian", subtract_control: bool = False) -> Engine:
+def build_engine(scene: Scene, material: Material, spec: EngineSpec) -> Engine:
     """An uncached :func:`make_engine`."""
-    layout = layout_of(scene, material, DTYPES[precision])
-    rows = row_spec(layout, scene, skin, capacity_multiplier)
+    layout = layout_of(scene, material, DTYPES[spec.precision])
+    rows = row_spec(layout, scene, spec.skin, spec.capacity_multiplier)
+    dt = spec.dt
     drives = drives_fn(layout)
     steer = None
     if layout.minimize:
         steer = fire_fn(jnp.asarray((layout.group == 0)[:, None]), drives.slab_mask, layout.dtype)
     init_fn, step_fn = verlet(layout, force_fn(layout, dt), drives, rows, dt, steer)
-    init, chunk = recorded(layout, init_fn, step_fn,
-                           observer_of(layout, dt, trajectory, n_bins, binning, subtract_control), record_every)
+    init, chunk = recorded(layout, init_fn, step_fn, observer_of(layout, spec), spec.record_every)
     contacts = contact_forces_fn(layout.terms, dt, layout.lateral_width)
 
     def forces(inputs, material, p, m, with_energy):
@@ -173,7 +181,7 @@ def build_engine(scene: Scene, material: Material, dt: float, record_every: int,
         return jax.vmap(functools.partial(chunk, n_records=n_records, axis_name=BATCH), in_axes=(0, None, 0),
                         axis_name=BATCH)(state, material, p)
 
-    return Engine(layout, rows, float(dt), record_every, trajectory, n_bins, jax.jit(init),
+    return Engine(layout, rows, spec, jax.jit(init),
                   jax.jit(chunk, static_argnames=("n_records", "axis_name", "remat")),
                   jax.jit(jax.vmap(init, in_axes=(None, 0, 0, 0 if layout.n_bodies else None), axis_name=BATCH)),
                   jax.jit(batch_chunk, static_argnames=("n_records",)), forces)

@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from .. import checks
 from ..material import Material, hertz_collision_time
 from ..scene import Scene
-from .build import BATCH, DTYPES, Engine, engine_keys, make_engine
+from .build import BATCH, DTYPES, Engine, EngineSpec, make_engine, scene_structure
 from .loop import chunk_plan, drive
 from .neighbors import grow, grow_batch, neighbor_path, start_batch_rows, start_rows
 from .observers import BinSpec, Bins
@@ -170,13 +170,6 @@ def run_warnings(result: RunResult, start: Scene, material: Material, dt: float)
     return tuple(out)
 
 
-def bin_options(bins: BinSpec | None) -> dict:
-    """The engine options (:func:`jaxwave.engine.build.make_engine`) of ``bins``."""
-    if bins is None:
-        return dict(n_bins=0)
-    return dict(n_bins=bins.n_bins, binning=bins.binning, subtract_control=bins.subtract_control)
-
-
 def _particles(engine: Engine, scene: Scene, bins: BinSpec | None):
     return engine.particles(scene) if bins is None else engine.particles(scene, bins.members,
                                                                           bins.height / bins.n_bins)
@@ -234,8 +227,8 @@ def run(scene: Scene, material: Material, dt: float, n_steps: int, record_every:
         raise ValueError("bins.subtract_control needs a control in the same program: use run_batch "
                          "with the control as its first scene")
 
-    engine = make_engine(scene, material, dt, record_every=record_every, trajectory=trajectory,
-                         precision=precision, skin=skin, **bin_options(bins))
+    spec = EngineSpec(dt, record_every, trajectory, precision, skin).with_bins(bins)
+    engine = make_engine(scene, material, spec)
     material = material.astype(engine.dtype)
     p = _particles(engine, scene, bins)
     start = _time.perf_counter()
@@ -293,16 +286,14 @@ def _result(engine: Engine, start: Scene, material: Material, state: State, reco
     return dataclasses.replace(result, warnings=run_warnings(result, start, material, engine.dt))
 
 
-def _batch_engine(scenes, material: Material, dt: float, record_every: int, bins: BinSpec | None,
-                  precision: str):
+def _batch_engine(scenes, material: Material, spec: EngineSpec):
     """The one engine of a batch's scenes, built for their covering scene
     (:func:`covering_scene`); a ValueError if they differ in structure."""
-    options = dict(record_every=record_every, precision=precision, **bin_options(bins))
     cover = covering_scene(scenes)
-    engine = make_engine(cover, material, dt, **options)
-    structure, radii = engine_keys(cover, material, dt, **options)
+    engine = make_engine(cover, material, spec)
+    structure, radii = scene_structure(cover, material)
     for scene in scenes:
-        s, r = engine_keys(dataclasses.replace(scene, height=cover.height), material, dt, **options)
+        s, r = scene_structure(scene.with_height(cover.height), material)
         if s != structure or any(a > b for a, b in zip(r, radii)):
             raise ValueError("scenes of a batch must share one structure (N, groups, boundaries, dt)")
     return engine
@@ -322,7 +313,7 @@ def covering_scene(scenes) -> Scene:
         return first
     widest = max(scenes, key=lambda s: float(s.radius[~s.rigid_member].max()) if (~s.rigid_member).any()
                  else float(s.radius.max()))
-    return dataclasses.replace(widest, height=max(float(s.height) for s in scenes))
+    return widest.with_height(max(float(s.height) for s in scenes))
 
 
 def _member(tree, k: int):
@@ -347,10 +338,11 @@ def run_batch(scenes, material: Material, dt: float, n_steps: int, record_every:
     for scene in scenes:
         check_timestep(scene, material, dt, impact_speed)
     per_scene = list(bins) if isinstance(bins, (list, tuple)) else [bins] * len(scenes)
-    if len(per_scene) != len(scenes) or any(bin_options(b) != bin_options(per_scene[0]) for b in per_scene):
+    spec = EngineSpec(dt, record_every, precision=precision)
+    if len(per_scene) != len(scenes) or len({spec.with_bins(b) for b in per_scene}) != 1:
         raise ValueError("bins must be one BinSpec, or one per scene with the same n_bins, binning and "
                          "subtract_control")
-    engine = _batch_engine(scenes, material, dt, record_every, per_scene[0], precision)
+    engine = _batch_engine(scenes, material, spec.with_bins(per_scene[0]))
     material = material.astype(engine.dtype)
     members = [_particles(engine, s, b) for s, b in zip(scenes, per_scene)]
     p = shard_batch(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members))
