@@ -83,3 +83,9 @@ def claim_one_power_law(joint) -> dict:
                        f"a_P = {f['P'].a:.3g}, a_S = {f['S'].a:.3g}; b_P - b_S = {joint.exponent_difference:.3f} "
                        f"+- {joint.exponent_difference_err:.3f}, p = {joint.p_value:.2g} "
                        f"(p >= {SAME_EXPONENT_P} holds)"}
+
+
+def format_claims(claims) -> str:
+    """The verdicts of ``claims`` as numbered lines, each with the numbers it rests on."""
+    return "\n".join(f"  {i}. {c['claim']}: {c['verdict'].upper()}\n     {c['numbers']}"
+                     for i, c in enumerate(claims, start=1))

@@ -55,11 +55,11 @@ DEMO_AMPLITUDES = (1e-3, 2e-3)                         # m
 DEMO_PRESSURES = (100, 1_000, 10_000)                  # Pa: shipped seed columns, a 100x range
 DEMO_DURATION = 5e-3                                   # s: the pulses reach bin ~12 below the top bins
 DEMO_COMPRESSIONS = ("seed-0.1Pa", "seed-1000Pa", "seed-50000Pa")
-def run_pulses(out: Path):
+def run_pulses():
     """The P and S pulses of the demo grid: table rows (with the speeds
     measured below the top bins) and the 1 kPa, 1 mm pulses for the figures."""
-    from .pulse import pulses
     from .io import seed_name
+    from .pulse import pulses
     from .sweep import result_row
 
     rows, keep = [], {}
@@ -79,14 +79,14 @@ def run_pulses(out: Path):
 
 def main(out: Path):
     """The paper in miniature on the shipped seed columns: Fig. 2, P and S
-    pulses at 3 confining pressures, the tables, Figs. 3-7, the fitted laws
-    and the verdicts on the paper's claims."""
-    from .claims import claim_one_power_law, claim_p_equals_s, claim_s_becomes_p, claim_speed_vs_confining
-    from .powerlaw import fit_power_law_by_kind
-
+    pulses at 3 confining pressures, then the study's report of them
+    (:func:`jaxwave.study.report`: the ensemble table, fits, Figs. 4, 5 and
+    7 and the claims), with Figs. 3 and 6 beside it."""
     from .checks import output_folder
-    from .compression import SPEEDS, compression_study, report
-    from .plot import plot_energies, plot_envelopes, plot_speed_vs_confining, plot_speed_vs_stable
+    from .claims import format_claims
+    from .compression import SPEEDS, compression_study, report as compression_report
+    from .plot import plot_energies, plot_envelopes
+    from .study import report
     from .sweep import COLUMNS, write_table
 
     output_folder(out)
@@ -95,33 +95,25 @@ def main(out: Path):
     print("Hertz collision (d = 0.02 m, LL chondrite): duration / eq. (1) - 1 = "
           + ", ".join(f"{r['relative_error']:.1e} at {r['v0']:g} m/s" for r in checks))
     print("\nConstant-velocity compression (Fig. 2):")
-    compression = report(compression_study(DEMO_COMPRESSIONS, SPEEDS, progress=False), out)
+    compression = compression_report(compression_study(DEMO_COMPRESSIONS, SPEEDS, progress=False), out)
     print(f"\nP and S pulses ({DEMO_DURATION * 1e3:g} ms; speeds fitted over the reached bins 1-19):")
-    rows, keep = run_pulses(out)
+    rows, keep = run_pulses()
     write_table(out / "sweep.csv", [{k: r[k] for k in COLUMNS} for r in rows])
     write_rows(out / "pulses.csv", rows)
-    measured = [r for r in rows if np.isfinite(r["speed_below_top"])]
-    joint = None
-    if {r["kind"] for r in measured} == {"P", "S"}:
-        joint = fit_power_law_by_kind(measured, pressure_key="stable_pressure", speed_key="speed_below_top")
-        (out / "fits.json").write_text(json.dumps(joint.to_dict(), indent=2))
-    key = "speed_below_top"
+    study = report(rows, out)
     figures = [out / "fig2-compression.png", plot_energies(keep["P"], out / "fig3-energies.png"),
-               plot_speed_vs_confining(rows, "P", out / "fig4-p-speed.png", key=key),
-               plot_speed_vs_confining(rows, "S", out / "fig5-s-speed.png", key=key),
-               plot_envelopes([keep["P"], keep["S"]], out / "fig6-envelopes.png"),
-               plot_speed_vs_stable(measured, joint.fits if joint else {}, out / "fig7-speed-vs-stable.png", key=key)]
-    claims = [claim_speed_vs_confining(rows), claim_p_equals_s(rows), claim_s_becomes_p(rows),
-              claim_one_power_law(joint)]
-    print(f"\nThe paper's claims ({len(measured)} of {len(rows)} pulses measured below the top bins):")
-    for i, c in enumerate(claims, start=1):
-        print(f"  {i}. {c['claim']}: {c['verdict'].upper()}\n     {c['numbers']}")
+               out / "fig4-p-speed.png", out / "fig5-s-speed.png",
+               plot_envelopes([keep["P"], keep["S"]], out / "fig6-envelopes.png"), out / "fig7-speed-vs-stable.png"]
+    measured = sum(np.isfinite(r["speed_below_top"]) for r in rows)
+    print(f"\nThe paper's claims ({measured} of {len(rows)} pulses measured below the top bins):")
+    print(format_claims(study["claims"]))
     seconds = time.perf_counter() - start
-    summary = {"collisions": checks, "compression": compression, "pulses": len(rows),
-               "fits": joint.to_dict() if joint else None, "claims": claims, "seconds": seconds}
+    fits = study["fits"].to_dict() if study["fits"] else None
+    summary = {"collisions": checks, "compression": compression, "pulses": len(rows), "fits": fits,
+               "claims": study["claims"], "seconds": seconds}
     (out / "demo.json").write_text(json.dumps(summary, indent=2, default=float))
-    print(f"\nWrote sweep.csv, pulses.csv, fits.json, demo.json and {len(figures)} figures to {out} "
-          f"in {seconds:.0f} s")
+    print(f"\nWrote sweep.csv, pulses.csv, ensemble.csv, fits.json, claims.json, demo.json and {len(figures)} "
+          f"figures to {out} in {seconds:.0f} s")
     return summary
 
 
