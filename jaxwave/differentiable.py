@@ -254,11 +254,8 @@ def forward_gradient(f):
     """``f(z) -> ()``, for z a short vector (n,), with its gradient computed
     in forward mode: ``jax.grad`` of the result runs one ``jax.jvp`` per
     basis tangent (n passes, one after another) and stores nothing along the
-    run. On a pulse a pass costs about 2.2 forward runs frictionless and 4.8
-    with Mindlin friction, where reverse mode costs about 11
-    (docs/performance.md); batching the tangents by ``vmap`` was measured
-    slower with friction. The result is differentiable in reverse mode only
-    (a ``jax.custom_vjp``)."""
+    run (its cost against reverse mode: docs/performance.md). The result is
+    differentiable in reverse mode only (a ``jax.custom_vjp``)."""
 
     @jax.custom_vjp
     def wrapped(z):

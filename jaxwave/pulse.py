@@ -288,7 +288,7 @@ def pulse(column, kind: str | None = None, amplitude: float | None = None, *, sp
     the same pulse on every member: an :class:`~jaxwave.ensemble.EnsemblePulse`
     with means and standard errors; its members run as one batched program
     when ``batched`` (default: on accelerators; on CPU one after another,
-    which is faster there: ``examples/bench_sweep.py --ensemble``).
+    which is faster there: docs/performance.md).
 
     The pulse is ``spec`` (default :class:`~jaxwave.pulse_spec.PulseSpec`:
     a 1 mm P pulse) with ``kind``, ``amplitude`` and ``settings`` (any

@@ -5,11 +5,9 @@
 * ``"S"``: the grains within ``shear_depth`` (default 2 max diameters) under
   the piston follow x(t) = x0 + A sin(2 pi f t) for ``n_periods`` periods (x
   prescribed; y and z free), then are released at rest at x0: like the P
-  piston, the drive stops (for one step) and lets go. Released with the
-  drive's last velocity 2 pi f A instead (150 m/s at 1 mm), the layer kept
-  sliding and blew the column apart (10^2-10^3 J per bin within 3 ms). The
-  piston shears with them (same x(t), then holds at x0): a fixed rough piston
-  had the driven grains plough through its spheres (overlaps of 0.7 R_eff).
+  piston, the drive stops (for one step) and lets go. The piston shears with
+  them (same x(t), then holds at x0); docs/design.md §4 says why the layer
+  is released at rest and the piston moves with it.
 * ``"compression"``: the piston enters at constant speed u (m/s).
 
 ``n_periods`` > 1 gives a continuous sinusoidal input. Amplitude and

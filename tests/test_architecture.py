@@ -1,8 +1,11 @@
-"""The code's shape: jaxwave never imports inverse, its modules import each
-other without cycles, no function is longer than the design allows, and
-importing jaxwave does not import jax-md."""
+"""The code's shape, over every module of jaxwave and inverse, subpackages
+included: jaxwave never imports inverse, modules import each other without
+cycles, no function is longer than the design allows, the contact kernel
+takes pytrees rather than long lists of arrays, the design's module map
+matches the tree, and importing jaxwave does not import jax-md."""
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,36 +13,54 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LONGEST = 80   # lines of a function, docstring included
+LONGEST = 80         # lines of a function, docstring included
+KERNEL = ("jaxwave.engine.forces", "jaxwave.engine.contact_law")
+KERNEL_PARAMETERS = 8
 
 
 def _modules(package):
-    return {p.stem: ast.parse(p.read_text()) for p in sorted((ROOT / package).glob("*.py"))}
+    """{dotted module name: (ast, is a package __init__)} of every module under ``package``."""
+    out = {}
+    for path in sorted((ROOT / package).rglob("*.py")):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        init = parts[-1] == "__init__"
+        out[".".join(parts[:-1] if init else parts)] = (ast.parse(path.read_text()), init)
+    return out
 
 
-def _imports(tree, package):
-    """(module names of ``package`` imported anywhere in ``tree``, other top-level packages imported)."""
-    own, other = set(), set()
+def _imported(name, tree, init):
+    """Dotted names of every module that ``tree`` (of module ``name``) imports, lazily or not."""
+    package = name if init else name.rpartition(".")[0]
+    out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level == 1:
-                own.update([node.module.split(".")[0]] if node.module else [a.name for a in node.names])
-            elif node.module:
-                other.add(node.module.split(".")[0])
+            base = package.split(".")[: len(package.split(".")) - node.level + 1] if node.level else []
+            stem = ".".join(base + ([node.module] if node.module else []))
+            out.add(stem)
+            out.update(f"{stem}.{a.name}" for a in node.names)
         elif isinstance(node, ast.Import):
-            other.update(a.name.split(".")[0] for a in node.names)
-    return own, other
+            out.update(a.name for a in node.names)
+    return out
+
+
+def _graph():
+    modules = {**_modules("jaxwave"), **_modules("inverse")}
+    return {name: {m for m in _imported(name, tree, init) if m in modules and m != name}
+            for name, (tree, init) in modules.items()}
+
+
+def test_the_walk_sees_the_engine_subpackage():
+    assert {"jaxwave.engine.build", "jaxwave.engine.forces", "jaxwave.engine.verlet"} <= set(_graph())
 
 
 def test_jaxwave_never_imports_inverse():
-    offenders = [name for name, tree in _modules("jaxwave").items() if "inverse" in _imports(tree, "jaxwave")[1]]
+    offenders = sorted(name for name, (tree, init) in _modules("jaxwave").items()
+                       if any(m.split(".")[0] == "inverse" for m in _imported(name, tree, init)))
     assert offenders == []
 
 
-def test_jaxwave_modules_import_each_other_without_cycles():
-    modules = _modules("jaxwave")
-    graph = {name: _imports(tree, "jaxwave")[0] & set(modules) - {name} for name, tree in modules.items()}
-    state = {}
+def test_modules_import_each_other_without_cycles():
+    graph, state = _graph(), {}
 
     def visit(name, path):
         if state.get(name) == "done":
@@ -47,20 +68,46 @@ def test_jaxwave_modules_import_each_other_without_cycles():
         assert state.get(name) != "open", "import cycle: " + " -> ".join(path + [name])
         state[name] = "open"
         for dependency in sorted(graph[name]):
-            visit(dependency, path + [name])
+            # a package's __init__ is imported with each of its modules: only real edges count
+            if not name.startswith(dependency + "."):
+                visit(dependency, path + [name])
         state[name] = "done"
 
     for name in sorted(graph):
         visit(name, [])
 
 
+def _functions(package):
+    for name, (tree, _) in _modules(package).items():
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                yield name, node
+
+
 @pytest.mark.parametrize("package", ["jaxwave", "inverse"])
 def test_no_function_is_longer_than_the_limit(package):
-    long = [f"{name}.{node.name}: {node.end_lineno - node.lineno + 1} lines"
-            for name, tree in _modules(package).items() for node in ast.walk(tree)
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
-            and node.end_lineno - node.lineno + 1 > LONGEST]
+    long = [f"{name}.{node.name}: {node.end_lineno - node.lineno + 1} lines" for name, node in _functions(package)
+            if node.end_lineno - node.lineno + 1 > LONGEST]
     assert long == []
+
+
+def test_no_kernel_function_takes_more_than_eight_parameters():
+    wide = []
+    for name, node in _functions("jaxwave"):
+        if name in KERNEL:
+            a = node.args
+            count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
+            if count > KERNEL_PARAMETERS:
+                wide.append(f"{name}.{node.name}: {count}")
+    assert wide == []
+
+
+def test_the_design_module_map_lists_exactly_the_modules_of_the_tree():
+    design = (ROOT / "docs" / "design.md").read_text()
+    section = design[design.index("## §6"):design.index("## §7")]
+    listed = set(re.findall(r"^\s*\| `((?:jaxwave|inverse)/[\w/]+\.py)` \|", section, flags=re.M))
+    tree = {str(p.relative_to(ROOT)) for pkg in ("jaxwave", "inverse") for p in (ROOT / pkg).rglob("*.py")}
+    assert listed == tree
 
 
 def test_importing_jaxwave_leaves_jax_md_for_the_first_run():

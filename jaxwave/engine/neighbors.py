@@ -116,8 +116,7 @@ def _compact(neighbors, position, radius, skin, displacement, width: int):
     reach = radius[:, None] + radius[jj] + skin
     near = valid & (jnp.sum(dr * dr, -1) < reach * reach)
     # The near partners first, in their jax-md order: slot s takes the column
-    # where the running count of near partners reaches s + 1 (5x faster
-    # than a stable argsort of each row on CPU).
+    # where the running count of near partners reaches s + 1 (no sort).
     count = jnp.cumsum(near, axis=1)
     column = jnp.sum(count[:, None, :] <= jnp.arange(width)[None, :, None], axis=2)
     found = column < j.shape[1]
