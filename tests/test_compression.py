@@ -71,8 +71,8 @@ def test_run_duration_and_bad_speeds():
 
 
 @pytest.mark.slow
-def test_seed_column_fronts_match_lammps_and_momentum_balance(tmp_path):
-    # LAMMPS on seed-like columns (docs/design.md §5): fronts of 215-230 m/s at
+def test_seed_column_fronts_fall_in_the_lammps_reference_ranges_and_balance_momentum(tmp_path):
+    # The ranges LAMMPS gave on seed-like columns (docs/design.md §5): fronts of 215-230 m/s at
     # u = 1 m/s and 370-385 m/s at 10 m/s, for P_c = 100 Pa - 10 kPa.
     rows = compression_study(["seed-1000Pa"], [1.0, 10.0], table=tmp_path / "c.csv", progress=False)
     v = {r["amplitude"]: r["wave_speed_fit"] for r in rows}

@@ -45,14 +45,14 @@ def test_documents_have_their_examples_and_they_compile(name, at_least):
         compile(block, f"{name} block {i + 1}", "exec")
 
 
-@pytest.mark.slow
+@pytest.mark.docs
 def test_readme_quickstart_runs(chains, monkeypatch, tmp_path):
     namespace = run_blocks(ROOT / "README.md", chains, monkeypatch, tmp_path)
     assert namespace["res"].wave_speed_fit() > 0
     assert namespace["dv"].youngs_modulus > 0          # stiffer grains carry the pulse faster
 
 
-@pytest.mark.slow
+@pytest.mark.docs
 def test_guide_examples_run(chains, monkeypatch, tmp_path):
     namespace = run_blocks(ROOT / "docs" / "guide.md", chains, monkeypatch, tmp_path)
     assert (tmp_path / "sweep.csv").exists() and (tmp_path / "column.dump").exists()

@@ -9,7 +9,7 @@ from jaxwave.column import chain_column
 from jaxwave.lammps import compare
 from jaxwave.io import load_column
 
-pytestmark = [pytest.mark.slow,
+pytestmark = [pytest.mark.slow, pytest.mark.lammps,
               pytest.mark.skipif(importlib.util.find_spec("lammps") is None, reason="lammps is not installed")]
 
 

@@ -1,4 +1,4 @@
-"""The demo's verdicts on the paper's claims, on tables of known speeds."""
+"""The reference study's claims, judged on tables of known speeds."""
 
 import numpy as np
 import pytest
