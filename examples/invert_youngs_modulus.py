@@ -71,7 +71,7 @@ def targets_on(members, material, amplitudes, bins, options) -> list[dict]:
     return targets
 
 
-def calibration(members, material, amplitude, bins, options, targets, fit) -> dict:
+def coverage_of_splits(members, material, amplitude, bins, options, targets, fit) -> dict:
     """Speeds at the truth on every member, and the first-order sigmas of every
     split into as many targets and fit members as ``targets`` and ``fit``
     (:func:`inverse.coverage`)."""
@@ -160,7 +160,7 @@ def main():
     assert base.youngs_modulus == TRUE["youngs_modulus"]
     report = {"settings": vars(args)}
     if args.coverage:
-        report["coverage"] = calibration([top_of(m, args.depth) for m in members], base, amplitudes[0], bins,
+        report["coverage"] = coverage_of_splits([top_of(m, args.depth) for m in members], base, amplitudes[0], bins,
                                          options, *(tuple(int(k) for k in text.split(","))
                                                     for text in (args.targets, args.fit)))
     else:
