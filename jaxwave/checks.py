@@ -7,7 +7,9 @@ and the value given (the CLI prints it as one line), or issues a
 
 from __future__ import annotations
 
+import json
 import numbers
+import os
 import warnings
 from pathlib import Path
 
@@ -23,10 +25,19 @@ MAX_STEP_TRAVEL = 0.5
 # A bin thinner than this many mean grain diameters holds too few grains:
 # per-bin energies and stresses jump as single centres cross its edges.
 MIN_BIN_DIAMETERS = 1.0
+# A run longer than this many steps, or estimated (from the last measured
+# particle-steps/s on this machine) to take longer than this, says so first.
+MAX_STEPS = 10**6
+MAX_SECONDS = 3600.0
+THROUGHPUT_FILE = "throughput.json"    # beside the compilation cache: {"<backend> <precision>": particle-steps/s}
 
 
 class ResolutionWarning(UserWarning):
     """A valid setting that resolves the physics poorly (the message says how)."""
+
+
+class CostWarning(UserWarning):
+    """A run of more than ``MAX_STEPS`` steps, or estimated to take more than ``MAX_SECONDS``."""
 
 
 def number(name: str, value, unit: str = "") -> float:
@@ -156,6 +167,64 @@ def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
         warnings.warn(f"n_bins={n_bins} makes bins {width:.3g} m thick, thinner than {MIN_BIN_DIAMETERS:g} mean grain "
                       f"diameter ({mean_diameter:.3g} m): a bin holds a few grains or none, and its energies and "
                       f"stresses follow single grains; use n_bins <= {most}", ResolutionWarning, stacklevel=4)
+
+
+def run_cost(n_steps: int, particle_steps: float, precision: str, what: str = "this run"):
+    """Warn (:class:`CostWarning`) before a run of ``n_steps`` steps per pulse
+    and ``particle_steps`` in all that exceeds ``MAX_STEPS`` steps, or
+    ``MAX_SECONDS`` at the last particle-steps/s measured on this machine
+    (:func:`record_throughput`; none recorded: no estimate)."""
+    reasons = []
+    if n_steps > MAX_STEPS:
+        reasons.append(f"{n_steps:,} steps per pulse (more than {MAX_STEPS:,})")
+    rate = measured_throughput(precision)
+    if rate and particle_steps / rate > MAX_SECONDS:
+        reasons.append(f"about {particle_steps / rate / 3600:.2g} h ({particle_steps:.3g} particle-steps at the "
+                       f"{rate:.3g} particle-steps/s last measured here)")
+    if reasons:
+        warnings.warn(f"{what} will take {' and '.join(reasons)}; a larger dt or a shorter duration costs less",
+                      CostWarning, stacklevel=3)
+
+
+def _throughput_path() -> Path | None:
+    from .compile_cache import cache_directory
+    directory = cache_directory()
+    return None if directory is None else directory / THROUGHPUT_FILE
+
+
+def _throughput_key(precision: str) -> str:
+    import jax
+    return f"{jax.default_backend()} {precision}"
+
+
+def _recorded() -> dict:
+    path = _throughput_path()
+    try:
+        return json.loads(path.read_text()) if path is not None else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def measured_throughput(precision: str) -> float | None:
+    """The particle-steps/s last recorded on this machine for this backend and ``precision``, or None."""
+    rate = _recorded().get(_throughput_key(precision))
+    return float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
+
+
+def record_throughput(particle_steps: float, seconds: float, precision: str):
+    """Record a finished run's particle-steps/s (only for :func:`run_cost`'s
+    estimates; nothing is recorded when the cache is off or unwritable)."""
+    path = _throughput_path()
+    if path is None or not seconds > 0:
+        return
+    record = {**_recorded(), _throughput_key(precision): particle_steps / seconds}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
+        partial.write_text(json.dumps(record))
+        os.replace(partial, path)
+    except OSError:
+        pass
 
 
 def _unit(unit: str) -> str:

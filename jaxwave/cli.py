@@ -1,5 +1,5 @@
 """The ``jaxwave`` command: demo, prepare, info, pulse, sweep, study, compression, fit,
-and the commands other packages register under the ``jaxwave.commands`` entry
+repair, and the commands other packages register under the ``jaxwave.commands`` entry
 point group (``inverse`` adds ``invert``): each entry point is a function
 ``add(subparsers)`` that adds its parser and sets ``handler=`` on it."""
 
@@ -9,6 +9,7 @@ import argparse
 import json
 import re
 import sys
+import warnings
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -197,6 +198,17 @@ def _compression(args):
     print(f"wrote {args.out / 'compression.csv'}, compression.json and fig2-compression.png")
 
 
+def _repair(args):
+    from .tables import repair
+    repeats = repair(args.table)
+    if not repeats:
+        print(f"{args.table}: each pulse once; nothing to repair")
+        return
+    dropped = sorted(n for numbers in repeats for n in numbers[1:])
+    print(f"{args.table}: kept the first row of each of {len(repeats)} repeated pulses and removed rows "
+          f"{', '.join(map(str, dropped))} ({len(dropped)} rows)")
+
+
 def _fit(args):
     from .powerlaw import fit_table
     result = fit_table(args.table, by=args.by, pressure_key=args.pressure, speed_key=args.speed,
@@ -232,10 +244,21 @@ def _measurement_options(parser):
                              "(its first N members; all without N): means and standard errors")
 
 
+def _table_kept(table) -> str:
+    return f"the pulses finished so far are kept in {table}; run the same command again to resume"
+
+
+def _prepare_interrupted(args) -> str:
+    if args.checkpoint:
+        return f"the preparation is kept in {args.checkpoint}; run the same command again to resume"
+    return "nothing was kept: give --checkpoint FILE to make a preparation resumable"
+
+
 def _add_demo(sub):
     demo = sub.add_parser("demo", help="the paper in miniature on the shipped columns (Figs. 2-7, table, fits)")
     demo.add_argument("--out", type=Path, default=Path("jaxwave-demo"), help="output folder")
-    demo.set_defaults(handler=_demo)
+    demo.set_defaults(handler=_demo, interrupted=lambda args: f"the files written so far are in {args.out}; run the "
+                                                             "same command again to redo it")
 
 
 def _demo(args):
@@ -254,7 +277,7 @@ def _add_prepare(sub):
     prep.add_argument("--fraction", type=float, default=0.5, help="bidisperse: number fraction of r_min")
     prep.add_argument("--checkpoint", type=Path, default=None, help="resume file (.npz)")
     prep.add_argument("--out", type=Path, required=True, help="column file (.npz)")
-    prep.set_defaults(handler=_prepare)
+    prep.set_defaults(handler=_prepare, interrupted=_prepare_interrupted)
 
 
 def _add_info(sub):
@@ -299,7 +322,7 @@ def _add_sweep(sub):
                      help="pulses per batched program (default 1 on CPU, where it is faster; 16 on accelerators)")
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
     _measurement_options(swp)
-    swp.set_defaults(handler=_sweep)
+    swp.set_defaults(handler=_sweep, interrupted=lambda args: _table_kept(args.out / "sweep.csv"))
 
 
 def _add_study(sub):
@@ -315,7 +338,7 @@ def _add_study(sub):
                      help="the first N packings of each pressure (default: all shipped)")
     stu.add_argument("--duration", type=positive(float), default=None,
                      help="s, for every pulse (default: per amplitude, jaxwave.study.DURATIONS)")
-    stu.set_defaults(handler=_study)
+    stu.set_defaults(handler=_study, interrupted=lambda args: _table_kept(args.out / "<setting>" / "sweep.csv"))
 
 
 def _study(args):
@@ -337,7 +360,7 @@ def _add_compression(sub):
     com.add_argument("--dt", type=positive(float), default=1e-6, help="s")
     com.add_argument("--precision", choices=("f64", "f32"), default="f64")
     com.add_argument("--out", type=Path, default=Path("jaxwave-compression"))
-    com.set_defaults(handler=_compression)
+    com.set_defaults(handler=_compression, interrupted=lambda args: _table_kept(args.out / "compression.csv"))
 
 
 def _add_fit(sub):
@@ -354,7 +377,14 @@ def _add_fit(sub):
     fit.set_defaults(handler=_fit)
 
 
-COMMANDS = (_add_demo, _add_prepare, _add_info, _add_pulse, _add_sweep, _add_study, _add_compression, _add_fit)
+def _add_repair(sub):
+    rep = sub.add_parser("repair", help="keep the first row of each pulse that a table holds more than once")
+    rep.add_argument("table", type=Path, help="a sweep (or ensemble) table, CSV")
+    rep.set_defaults(handler=_repair, interrupted=lambda args: f"{args.table} is unchanged (replaced in one step)")
+
+
+COMMANDS = (_add_demo, _add_prepare, _add_info, _add_pulse, _add_sweep, _add_study, _add_compression, _add_fit,
+            _add_repair)
 
 
 def build_parser():
@@ -368,16 +398,26 @@ def build_parser():
     return parser, sub
 
 
+def interrupted_line(args) -> str:
+    """What an interrupted command kept and how to resume it (its ``interrupted`` default, if any)."""
+    said = getattr(args, "interrupted", None)
+    return said(args) if said else "nothing was kept; run the command again"
+
+
 def main(argv=None):
     parser, sub = build_parser()
     args = parser.parse_args(_joined_negatives(sys.argv[1:] if argv is None else list(argv)))
     command = sub.choices[args.command]
-    try:
-        args.handler(args)
-    except (ValueError, OSError) as error:      # input errors: one line, exit 2
-        command.exit(2, f"{command.prog}: error: {_one_line(error, command)}\n")
-    except RuntimeError as error:               # SimulationError, PreparationInterrupted: one line, exit 1
-        command.exit(1, f"{command.prog}: error: {_one_line(error, command)}\n")
+    with warnings.catch_warnings():
+        warnings.showwarning = lambda message, *_: print(f"{command.prog}: warning: {message}", file=sys.stderr)
+        try:
+            args.handler(args)
+        except KeyboardInterrupt:                   # Ctrl-C: one line, exit 130
+            command.exit(130, f"\n{command.prog}: interrupted: {interrupted_line(args)}\n")
+        except (ValueError, OSError) as error:      # input errors: one line, exit 2
+            command.exit(2, f"{command.prog}: error: {_one_line(error, command)}\n")
+        except RuntimeError as error:               # SimulationError, PreparationInterrupted: one line, exit 1
+            command.exit(1, f"{command.prog}: error: {_one_line(error, command)}\n")
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import dataclasses
 import numpy as np
 
 from .engine.contact_law import hertz_force
+from .engine.runs import HERTZ_STRAIN
 from .material import Material, effective_modulus
 from .scene import near_pairs
 
@@ -42,6 +43,9 @@ SETTLE_SPEED = 0.1      # m/s: settled when every grain is slower (compression b
 REST_FORCE = 2e-2       # compressed when no grain has a net force above this x P_c d_mean^2 ...
 REST_PRESSURE = 0.01    # ... and wall and piston pressures are within 1 % of P_c
 PRECOMPRESSION = 5e4    # Pa: a fresh bed is first compacted at this pressure (if P_c is lower)
+# A column file whose particles overlap by more than this x R_eff is refused as it loads
+# (Hertz contact holds below it; the shipped columns overlap by at most 0.02 R_eff).
+MAX_OVERLAP = HERTZ_STRAIN
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -81,8 +85,10 @@ class Column:
 
     def summary(self) -> str:
         piston = self.group == 1
+        source = {"measured piston pressure": "measured piston pressure", "argument": "given"}.get(
+            self.info.get("confining_pressure_source"), "target")
         lines = [
-            f"confining pressure  {self.confining_pressure:g} Pa (target)",
+            f"confining pressure  {self.confining_pressure:g} Pa ({source})",
             f"wall pressure       {self.wall_pressure:.6g} Pa",
             f"piston pressure     {self.piston_pressure:.6g} Pa",
             f"grains              {self.n_grains} (radii {self.radius[~piston].min():.4g}-"
@@ -99,6 +105,90 @@ class Column:
         for key, value in self.info.items():
             lines.append(f"{key:<19} {value}")
         return "\n".join(lines)
+
+
+def check_geometry(source, position, radius, width: float, ids=None, what: str = "atom"):
+    """Refuse (``ValueError``) particles that no run could use: non-finite
+    coordinates or radii, radii <= 0, repeated ``ids``, or two particles
+    overlapping by more than ``MAX_OVERLAP`` R_eff (x and z periodic with
+    ``width``, m). The message names ``source`` (the file), the particles by
+    their ``ids`` (default: their index) and the value."""
+    position, radius = np.asarray(position, float), np.asarray(radius, float)
+    ids = np.arange(len(radius)) if ids is None else np.asarray(ids)
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"{source}: the lateral width must be > 0 m and finite, got {width}")
+    bad = ~np.isfinite(position)
+    if bad.any():
+        i, axis = np.argwhere(bad)[0]
+        raise ValueError(f"{source}: {what} {ids[i]} has the non-finite coordinate {'xyz'[axis]} = {position[i, axis]}"
+                         f"{_and_more(bad.any(1).sum())}")
+    bad = ~(np.isfinite(radius) & (radius > 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{source}: {what} {ids[i]} has the radius {radius[i]} m (radii must be > 0 and finite)"
+                         f"{_and_more(bad.sum())}")
+    values, counts = np.unique(ids, return_counts=True)
+    if (counts > 1).any():
+        raise ValueError(f"{source}: {what} id {values[counts > 1][0]} appears {counts[counts > 1][0]} times (ids must "
+                         f"be unique){_and_more((counts > 1).sum(), 'repeated ids')}")
+    a, b, strain = overlaps(position, radius, width)
+    worst = np.flatnonzero(strain > MAX_OVERLAP)
+    if len(worst):
+        k = worst[np.argmax(strain[worst])]
+        raise ValueError(f"{source}: {what} {ids[a[k]]} and {what} {ids[b[k]]} overlap by {strain[k]:.3g} R_eff, "
+                         f"more than the {MAX_OVERLAP:g} R_eff a Hertz contact holds (two particles in one place?)"
+                         f"{_and_more(len(worst), 'such pairs')}")
+
+
+def _and_more(count: int, things: str = "such particles") -> str:
+    return f" ({count} {things} in all)" if count > 1 else ""
+
+
+def overlaps(position, radius, width: float):
+    """(a, b, overlap / R_eff) of every pair of particles within reach of
+    touching (each pair once), x and z periodic with ``width`` (m): scipy cKDTree searches
+    over the particles and their periodic images near the x and z faces, one
+    per pair of radius classes (radii within a factor 2), so that a layer of
+    small spheres is not searched at the reach of the largest."""
+    from scipy.spatial import cKDTree
+    wrapped = position.copy()
+    wrapped[:, [0, 2]] %= width
+    size_class = np.floor(np.log2(radius.max() / radius)).astype(int)
+    members = [np.flatnonzero(size_class == c) for c in np.unique(size_class)]
+    pairs = [np.zeros((0, 2), np.int64)]
+    for i, first in enumerate(members):
+        for second in members[i:]:
+            reach = radius[first].max() + radius[second].max()
+            points, origin = _with_images(wrapped[first], reach, width)
+            tree = cKDTree(points, balanced_tree=False)
+            if second is first:    # pairs of a particle and an image of another, each once (lower index first)
+                found = tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
+                found = origin[found[(found[:, 0] < len(first)) & (found[:, 0] < origin[found[:, 1]])]]
+            else:
+                found = tree.sparse_distance_matrix(cKDTree(wrapped[second], balanced_tree=False), reach,
+                                                    output_type="ndarray")
+                found = np.stack([origin[found["i"]], found["j"]], -1)
+            pairs.append(np.stack([first[found[:, 0]], second[found[:, 1]]], -1))
+    a, b = np.concatenate(pairs).T
+    dr = position[a] - position[b]
+    dr[:, [0, 2]] -= width * np.round(dr[:, [0, 2]] / width)
+    r_eff = radius[a] * radius[b] / (radius[a] + radius[b])
+    return a, b, (radius[a] + radius[b] - np.linalg.norm(dr, axis=1)) / r_eff
+
+
+def _with_images(points, reach: float, width: float):
+    """(``points`` then their periodic images in x and z within ``reach`` of
+    the cell [0, width)^2, the index in ``points`` of each)."""
+    index = np.arange(len(points))
+    out, origin = [points], [index]
+    for dx in (-width, 0.0, width):
+        for dz in (-width, 0.0, width):
+            if dx or dz:
+                shifted = points + np.array([dx, 0.0, dz])
+                near = np.all((shifted[:, [0, 2]] > -reach) & (shifted[:, [0, 2]] < width + reach), axis=1)
+                out.append(shifted[near])
+                origin.append(index[near])
+    return np.concatenate(out), np.concatenate(origin)
 
 
 def draw_radii(n: int, rng, radii="uniform", r_min=RADII[0], r_max=RADII[1], fraction=0.5):

@@ -3,7 +3,10 @@ sphere``), LAMMPS text dump files (which OVITO opens), and the columns
 shipped as package data (``load_column``, ``load_ensemble``).
 
 Every reader checks what it reads and raises a ``ValueError`` that names the
-file and what is wrong with it.
+file and what is wrong with it; a column is checked as it loads
+(:func:`jaxwave.column.check_geometry`: finite coordinates and radii, unique
+atom ids, no two particles overlapping by more than
+``jaxwave.column.MAX_OVERLAP`` R_eff), before anything is measured on it.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .column import Column, measured_column
+from .column import Column, check_geometry, measured_column
 from .material import Material
 
 FORMAT_VERSION = 1
@@ -70,6 +73,7 @@ def read_column(path) -> Column:
     if data["position"].shape != (n, 3) or data["group"].shape != (n,):
         raise ValueError(f"{path}: inconsistent shapes position {data['position'].shape}, "
                          f"radius {data['radius'].shape}, group {data['group'].shape}")
+    check_geometry(path, data["position"], data["radius"], float(data["width"]), what="particle index")
     scalar = lambda k, default=np.nan: float(data[k]) if k in data else default  # noqa: E731
     return Column(position=data["position"], radius=data["radius"], group=data["group"].astype(np.int64),
                   width=float(data["width"]), confining_pressure=float(data["confining_pressure"]),
@@ -157,6 +161,12 @@ def _atoms_table(path, header: dict, sections: dict) -> np.ndarray:
     return table[np.argsort(table[:, 0])]
 
 
+def _ids(column) -> np.ndarray:
+    """Atom ids as the file writes them (integers as ints)."""
+    whole = np.isfinite(column) & (column == np.round(column))
+    return column.astype(np.int64) if whole.all() else column
+
+
 def read_lammps_data(path, material: Material | None = None, confining_pressure: float | None = None,
                      piston_type: int = 2) -> Column:
     """Read a LAMMPS data file (``atom_style sphere``) into a :class:`Column`,
@@ -186,8 +196,7 @@ def read_lammps_data(path, material: Material | None = None, confining_pressure:
         raise ValueError(f"{path}: x and z extents differ; jaxwave columns have a square cross-section")
     position = table[:, 4:7] - np.array([header["x"][0], 0.0, header["z"][0]])
     radius = table[:, 2] / 2
-    if np.any(radius <= 0):
-        raise ValueError(f"{path}: non-positive diameter in the Atoms section")
+    check_geometry(path, position, radius, width, ids=_ids(table[:, 0]))
     types = table[:, 1].astype(int)
     if not np.any(types == piston_type) or np.all(types == piston_type):
         raise ValueError(f"{path}: atom types {sorted(set(types.tolist()))}, and piston_type = {piston_type} "

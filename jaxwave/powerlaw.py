@@ -30,7 +30,6 @@ tests whether the separately fitted exponents differ (z test).
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 
@@ -38,6 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from .tables import check_unique, read_table
 
 __all__ = ["JointPowerLawFit", "PowerLawFit", "SharedExponentFit", "fit_power_law", "fit_power_law_by_kind",
            "fit_table", "read_table"]
@@ -401,29 +402,12 @@ def fit_power_law_by_kind(table, shared_exponent: bool = False, *, pressure_key:
                             exponent_difference_err=difference_err, z=z, p_value=p_value)
 
 
-def read_table(path) -> list[dict]:
-    """Rows of a CSV file with a header row: numbers as float, empty cells as None, other text as str."""
-    def value(cell):
-        if cell is None or cell.strip() == "":
-            return None
-        try:
-            return float(cell)
-        except ValueError:
-            return cell.strip()
-
-    rows = []
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            if None in row:
-                raise ValueError(f"{path}: line {len(rows) + 2} has more cells than the header")
-            rows.append({key.strip(): value(cell) for key, cell in row.items()})
-    return rows
-
-
 def fit_table(path, by: str | None = "kind", *, pressure_key: str = "stable_pressure",
               speed_key: str = "wave_speed", shared_exponent: bool = False, speed_err_key: str | None = None,
               **kw) -> dict:
-    """Fit the CSV table at ``path`` (see :func:`read_table`); a JSON-ready dict.
+    """Fit the CSV table at ``path`` (read by :func:`jaxwave.tables.read_table`);
+    a JSON-ready dict. A table that holds a pulse twice is refused
+    (:func:`jaxwave.tables.check_unique`).
 
     by: the column to fit separately ("kind": P and S, with the exponent
     test), or None for one fit over all rows. speed_err_key: a column of the
@@ -431,6 +415,7 @@ def fit_table(path, by: str | None = "kind", *, pressure_key: str = "stable_pres
     :func:`fit_power_law`.
     """
     rows = read_table(path)
+    check_unique(path, rows)
     if by is None:
         if shared_exponent:
             raise ValueError("shared_exponent needs by (e.g. by='kind')")

@@ -280,6 +280,27 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
     return dt if kind == "compression" else min(dt, period / 10)
 
 
+def check_drive_timestep(column: Column, spec: PulseSpec, amplitude: float, material: Material | None = None):
+    """Refuse a ``spec.dt`` too large for the grain speed that ``amplitude``
+    drives (:func:`largest_timestep`), naming the amplitude and the largest
+    amplitude that dt takes; where the drive is slower than 1 m/s the
+    amplitude does not set the limit (the run's own check applies)."""
+    closing = 2 * drive_speed(spec.kind, amplitude, spec.period)
+    largest = largest_timestep(column, spec.kind, amplitude, spec.period, material)
+    if closing <= 1.0 or spec.dt <= largest:
+        return
+    material = column.material if material is None else material
+    r_min = float(column.radius[column.group == 0].min())
+    t_c_at_1 = float(hertz_collision_time(material, 2 * r_min, 1.0))
+    fastest = min((t_c_at_1 / (STEPS_PER_COLLISION * spec.dt)) ** 5, checks.MAX_STEP_TRAVEL * r_min / spec.dt)
+    unit, drive = ("m/s", "the piston moves") if spec.kind == "compression" else ("m", "the drive moves grains")
+    most = fastest / 2 if spec.kind == "compression" else fastest / 2 * spec.period / (2 * np.pi)
+    raise ValueError(f"amplitude {amplitude:g} {unit} is too large for dt = {spec.dt:g} s: the amplitude sets the "
+                     f"grain speed ({drive} at up to {closing / 2:.3g} m/s, so grains close at {closing:.3g} m/s), "
+                     f"and dt must be <= {largest:.3g} s at that speed; use dt <= {largest:.3g} s, or an "
+                     f"amplitude <= {most:.3g} {unit} at this dt")
+
+
 def pulse(column, kind: str | None = None, amplitude: float | None = None, *, spec: PulseSpec | None = None,
           material: Material | None = None, progress: bool | None = None, batched: bool | None = None,
           **settings):
@@ -298,9 +319,12 @@ def pulse(column, kind: str | None = None, amplitude: float | None = None, *, sp
     ``pulse(column, "P", 1e-3, duration=2e-3)``. ``material``: default the
     column's; ``progress``: a progress bar.
     """
+    from .io import load_column
     spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
     if isinstance(column, (list, tuple)):
         return ensemble_pulse(column, spec, material=material, progress=progress, batched=batched)
+    column = column if isinstance(column, Column) else load_column(column)
+    checks.run_cost(spec.n_steps, column.n_particles * spec.n_steps * _runs_per_pulse(spec), spec.precision)
     return pulses(column, spec.kind, [spec.amplitude], spec=spec, material=material, progress=progress,
                   batched=False)[0]
 
@@ -312,6 +336,8 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     columns = load_ensemble(list(columns))
     if not columns:
         raise ValueError("an ensemble must hold at least one column")
+    checks.run_cost(spec.n_steps, sum(c.n_particles for c in columns) * spec.n_steps * _runs_per_pulse(spec),
+                    spec.precision, f"this pulse on {len(columns)} packings")
     for column in columns:
         check_pulse_on_column(column, spec, material)
         check_precision(column, spec.precision, material)
@@ -332,8 +358,20 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     else:
         runs = run_batch(scenes, material, spec.dt, spec.n_steps, spec.record_every,
                          **_run_options(spec, spec.amplitude, bins, progress))
+    _record_throughput(runs, spec.precision)
     return EnsemblePulse(tuple(_result(spec, column, material, res, (res.body_force[:, 0], res.wall_force))
                                for column, res in zip(columns, runs)))
+
+
+def _runs_per_pulse(spec: PulseSpec) -> int:
+    """Runs per pulse: 2 with ``subtract_control`` (the pulse and its control)."""
+    return 2 if spec.subtract_control else 1
+
+
+def _record_throughput(runs, precision: str):
+    """Record the particle-steps/s of finished ``runs`` for the next cost estimates (:func:`checks.run_cost`)."""
+    checks.record_throughput(sum(r.scene.n_particles * r.n_steps for r in runs), sum(r.wall_seconds for r in runs),
+                             precision)
 
 
 def material_key(material: Material) -> tuple:
@@ -370,6 +408,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
              for a in np.atleast_1d(amplitudes)]
     check_pulse_on_column(column, spec, material)
     check_precision(column, spec.precision, material)
+    check_drive_timestep(column, spec, max(s.amplitude for s in specs), material)
     material = column.material if material is None else material
     options = _run_options(spec, max(s.amplitude for s in specs), _bin_spec(column, spec), progress)
     scenes = [s.scene(column) for s in specs]
@@ -389,6 +428,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
             runs = [run(scene, material, spec.dt, spec.n_steps, spec.record_every, skin=spec.skin, **options)
                     for scene in scenes]
         forces = [(res.body_force[:, 0], res.wall_force) for res in runs]
+    _record_throughput(runs, spec.precision)
     return [_result(s, column, material, res, f) for s, res, f in zip(specs, runs, forces)]
 
 

@@ -13,7 +13,8 @@ For each setting, ``OUT/<setting>/`` receives:
 
 * ``sweep.csv``: one row per pulse and packing (a :func:`jaxwave.sweep`
   table: an interrupted study resumes from it, and refuses rows made with
-  other settings);
+  other settings; the study holds its lock from start to end, so a second
+  study on the same folder is refused);
 * ``ensemble.csv``: per pulse, the means over packings and their standard
   errors (:func:`jaxwave.sweep.ensemble_table`);
 * ``fits.json``: v = a P_stable^b per kind, weighted by the standard errors;
@@ -28,13 +29,14 @@ For each setting, ``OUT/<setting>/`` receives:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
-from . import checks
+from . import checks, tables
 
 AMPLITUDES = (1e-5, 5e-5, 1e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)   # m
 PRESSURES = (100, 1_000, 10_000, 50_000)                          # Pa
@@ -58,35 +60,39 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
     amplitudes (m) run with ``subtract_control``. Every argument is
     checked (and ``out`` made writable) before the first pulse runs."""
     from .io import seed_name
-    out = Path(out)
+    out, frictions = Path(out), list(dict.fromkeys(frictions))
     unknown = [f for f in frictions if f not in FRICTIONS]
     if unknown:
         raise ValueError(f"frictions must be among {', '.join(FRICTIONS)}, got {unknown[0]!r}")
-    for label in frictions:
-        checks.output_folder(out / label)
-        checks.writable_file(out / label / "sweep.csv", "--out")
     columns = [seed_name(p) for p in pressures]
     results, groups = {}, _amplitude_groups(amplitudes, duration, subtracted)
-    for label in frictions:
-        results[label] = _one_setting(out / label, columns, groups, kinds, FRICTIONS[label], ensemble, progress,
-                                      pulse_options)
+    with contextlib.ExitStack() as held:      # every table locked and checked before the first pulse
+        opened = {label: held.enter_context(_open_table(out / label)) for label in frictions}
+        for label in frictions:
+            results[label] = _one_setting(opened[label], columns, groups, kinds, FRICTIONS[label], ensemble,
+                                          progress, pulse_options)
     write_claims_table(out)
     return results
 
 
-def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, ensemble, progress,
+def _open_table(folder: Path) -> tables.Table:
+    """``folder/sweep.csv`` (the folder made) open for writing: locked and checked."""
+    checks.output_folder(folder, "--out")
+    return tables.open_table(checks.writable_file(folder / "sweep.csv", "--out"), "--out")
+
+
+def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: float, ensemble, progress,
                  pulse_options) -> dict:
-    """One friction setting of :func:`study`: its sweep, then its report."""
+    """One friction setting of :func:`study` into the open ``table``: its sweep, then its report."""
     from .io import load_column
     from .sweep import sweep
     base = load_column(columns[0]).material
     material = dataclasses.replace(base, friction=friction)
-    folder.mkdir(parents=True, exist_ok=True)
     rows = []
     for (seconds, subtract), group in groups.items():
-        rows += sweep(columns, group, kinds, table=folder / "sweep.csv", ensemble=ensemble, duration=seconds,
+        rows += sweep(columns, group, kinds, table=table, ensemble=ensemble, duration=seconds,
                       subtract_control=subtract, material=material, progress=progress, **pulse_options)
-    return {"rows": rows, **report(rows, folder)}
+    return {"rows": rows, **report(rows, table.path.parent)}
 
 
 def _amplitude_groups(amplitudes, duration, subtracted) -> dict:

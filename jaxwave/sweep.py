@@ -6,50 +6,38 @@ program (:func:`jaxwave.pulse.pulses`), ``batch_size`` at a time. Each
 finished batch is appended to the CSV table (if ``table`` is given) before
 the next starts; rerunning the same call skips the rows already there.
 
-A row is identified by (column, member, kind, amplitude) and records every
-setting that changes its result (``SETTINGS``). A table row with the same
-identity but other settings is refused with a message (never mixed in); a
-setting missing from an older table reads as its default. A last line cut
-short by an interrupted write is dropped with a warning, and run again.
+A row is a pulse: (column, member, kind, amplitude) and every setting that
+changes its result (``SETTINGS``); the table (:mod:`jaxwave.tables`) holds
+each at most once, and one process writes it at a time (a second sweep on it
+is refused). A repeated value in the grid runs once. A table row with the
+same (column, member, kind, amplitude) but other settings is refused with a
+message (never mixed in); a setting missing from an older table reads as its
+default. A last line cut short by an interrupted write is dropped with a
+warning, and run again.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
-import os
-import warnings
+import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from . import checks
+from . import checks, tables
 from .column import Column
 from .ensemble import ensemble_rows
-from .pulse import check_pulse_on_column, pulses
+from .pulse import check_drive_timestep, check_pulse_on_column, pulses
 from .pulse_spec import PulseSpec, pulse_spec
+from .tables import (COLUMNS, FALLBACK_DEFAULTS, FLOAT_SETTINGS, INT_SETTINGS, RESULTS, SETTINGS,  # noqa: F401
+                     TEXT, TEXT_SETTINGS, TornRowWarning, read_table, setting_text, write_table)
 
-RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit", "speed_below_top",
-           "bins_below_top", "vy_over_vx", "induced_pressure", "induced_pressure_piston", "stable_pressure",
-           "n_particles", "n_steps", "seconds", "arrival_times")
-# Settings that change a row's result; a table written without one of them
-# reads as its default (FALLBACK_DEFAULTS).
-FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
-INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
-TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control")
-SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision", "material", "n_bins", "binning",
-            "subtract_control", "friction", "shear_depth", "member")
-COLUMNS = RESULTS + SETTINGS
-TEXT = ("column", "kind") + TEXT_SETTINGS
-FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "member": 0}
 PER_PULSE = ("kind", "amplitude")      # PulseSpec fields the sweep sets itself
-
-
-class TornRowWarning(UserWarning):
-    """A table's last line was cut short (an interrupted write) and is dropped."""
 
 
 def result_row(name: str, res, settings: dict | None = None) -> dict:
@@ -85,60 +73,6 @@ def material_text(material) -> str:
                               "damping_coefficient", "tangential_damping"))
 
 
-def setting_text(key: str, value) -> str:
-    """One setting as the text compared on resume (None and NaN read as "")."""
-    if value is None or value == "" or (isinstance(value, float) and np.isnan(value)):
-        return ""
-    if key in INT_SETTINGS:
-        return str(int(value))
-    return repr(float(value)) if key in FLOAT_SETTINGS else str(value)
-
-
-def read_table(path) -> list[dict]:
-    """The rows of a sweep table (numbers as floats, arrival_times as an
-    array, missing settings as ""); a torn last line is dropped with a
-    :class:`TornRowWarning`."""
-    return _read(path)[0]
-
-
-def _read(path) -> tuple[list[dict], int]:
-    """(rows, the byte length of the table's intact lines)."""
-    path = Path(path)
-    data = path.read_bytes()
-    intact = len(data) if data.endswith(b"\n") else data.rfind(b"\n") + 1
-    lines = data[:intact].decode().splitlines()
-    if intact < len(data):
-        what = f"row {len(lines)}" if lines else "the header"
-        warnings.warn(f"{path}: dropped {what}, its last line, cut short by an interrupted write: "
-                      f"{data[intact:intact + 60].decode(errors='replace')!r}...", TornRowWarning, stacklevel=3)
-    if not lines:
-        return [], 0
-    reader = csv.DictReader(lines)
-    rows = []
-    for number, raw in enumerate(reader, start=1):
-        if None in raw or None in raw.values():
-            raise ValueError(f"{path}: row {number} has {len(raw) - (None in raw)} cells, the header "
-                             f"{len(reader.fieldnames)}: not a sweep table, or edited by hand")
-        rows.append(_parse_row(path, number, raw))
-    return rows, intact
-
-
-def _parse_row(path, number: int, raw: dict) -> dict:
-    row = {}
-    try:
-        for key, value in raw.items():
-            if key in TEXT:
-                row[key] = value
-            elif key == "arrival_times":
-                row[key] = np.array([float(v) for v in value.split()])
-            else:
-                row[key] = float(value) if value not in ("", "None") else float("nan")
-        row["n_particles"], row["n_steps"] = int(row["n_particles"]), int(row["n_steps"])
-    except (KeyError, ValueError) as err:
-        raise ValueError(f"{path}: row {number} is not a sweep row ({err})") from err
-    return row
-
-
 def as_structured(rows: list[dict]) -> np.ndarray:
     """The table as a numpy structured array (arrival times left out)."""
     def cell(row, key):
@@ -161,6 +95,9 @@ def check_sweep_pulses(column, kinds, amplitudes, options: dict):
              for kind in kinds for a in amplitudes]
     for spec in specs[:1]:
         check_pulse_on_column(column, spec, options.get("material"), summarised=True)
+    for kind in kinds:
+        largest = max(s.amplitude for s in specs if s.kind == kind)
+        check_drive_timestep(column, spec.replace(kind=kind), largest, options.get("material"))
 
 
 def named_columns(columns, ensemble: bool | int = False) -> list[tuple[str, int, Column]]:
@@ -201,17 +138,20 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
           progress: bool = True, ensemble: bool | int = False, **pulse_options) -> list[dict]:
     """Run every (column, member, amplitude, kind) pulse; returns the table rows.
 
-    Every argument is checked before the first pulse runs.
+    Every argument is checked before the first pulse runs; a value repeated
+    in ``columns``, ``amplitudes`` or ``kinds`` runs once.
 
     Args:
       columns: shipped names, file paths or :class:`Column` objects, or
         lists of them (ensembles; see :func:`named_columns`).
       amplitudes: m (piston speeds in m/s for "compression").
       kinds: "P", "S", "compression".
-      table: CSV path: rows are appended as batches finish; existing rows
-        (same column, member, kind, amplitude and settings) are not run
-        again, and a row of the same identity made with other settings is a
-        ``ValueError`` (module docstring).
+      table: CSV path (or a :class:`jaxwave.tables.Table` open for writing):
+        locked for the sweep (another process writing it is refused); rows
+        are appended as batches finish; existing rows (same column, member,
+        kind, amplitude and settings) are not run again, and a row of the
+        same pulse made with other settings, or a table that holds a pulse
+        twice, is a ``ValueError`` (module docstring).
       batch_size: pulses per batched program (memory grows with it); default
         1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
         16 on accelerators.
@@ -221,8 +161,37 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
         binning, subtract_control, ...).
     """
+    named, kinds, amplitudes = _grid(columns, kinds, amplitudes, ensemble, batch_size, pulse_options)
+    if batch_size is None:
+        batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
+    settings = {(name, k): {**pulse_settings(column, pulse_options), "member": k} for name, k, column in named}
+    defaults = {(name, k): {**pulse_settings(column, {}), "member": k} for name, k, column in named}
+    requested = {(kind, a) for kind in kinds for a in amplitudes}
+    order = [(name, k, kind, a) for name, k, _ in named for kind in kinds for a in amplitudes]
+    with _writing(table) as handle:
+        done = _resume(handle, settings, defaults, requested) if handle is not None else {}
+        _announce(named, kinds, amplitudes, done, handle, progress, pulse_options)
+        bar = tqdm(total=len(order), initial=sum(key in done for key in order), unit="pulse", disable=not progress)
+        for name, k, column in named:
+            for kind in kinds:
+                missing = [a for a in amplitudes if (name, k, kind, a) not in done]
+                for start in range(0, len(missing), batch_size):
+                    batch = missing[start:start + batch_size]
+                    results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
+                    rows = [result_row(name, res, settings[(name, k)]) for res in results]
+                    done.update({(name, k, kind, row["amplitude"]): row for row in rows})
+                    if handle is not None:
+                        tables.append_rows(handle, rows)
+                    bar.update(len(batch))
+        bar.close()
+    return [done[key] for key in order]
+
+
+def _grid(columns, kinds, amplitudes, ensemble, batch_size, pulse_options):
+    """The sweep's (named columns, kinds, amplitudes as floats), each value
+    once (first occurrence first), every pulse checked."""
     columns = [columns] if isinstance(columns, (str, Path, Column)) else list(columns)
-    kinds = [kinds] if isinstance(kinds, str) else list(kinds)
+    kinds = list(dict.fromkeys([kinds] if isinstance(kinds, str) else list(kinds)))
     amplitudes = [amplitudes] if np.ndim(amplitudes) == 0 else list(amplitudes)
     if batch_size is not None:
         checks.positive_int("batch_size", batch_size)
@@ -230,47 +199,59 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     unknown = sorted(set(pulse_options) - set(allowed))
     if unknown:
         raise ValueError(f"unknown pulse option {unknown[0]!r}; valid: {', '.join(allowed)}")
-    named = named_columns(columns, ensemble)
+    named = _merged(named_columns(columns, ensemble))
     for _, _, column in named:
         check_sweep_pulses(column, kinds, amplitudes, pulse_options)
-    amplitudes = [float(a) for a in amplitudes]
-    if batch_size is None:
-        batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
-    settings = {(name, k): {**pulse_settings(column, pulse_options), "member": k} for name, k, column in named}
-    defaults = {(name, k): {**pulse_settings(column, {}), "member": k} for name, k, column in named}
-    requested = {(kind, a) for kind in kinds for a in amplitudes}
-    done = _resume(table, settings, defaults, requested) if table is not None else {}
-    order = [(name, k, kind, a) for name, k, _ in named for kind in kinds for a in amplitudes]
-    bar = tqdm(total=len(order), initial=sum(key in done for key in order), unit="pulse", disable=not progress)
+    return named, kinds, list(dict.fromkeys(float(a) for a in amplitudes))
+
+
+def _merged(named) -> list:
+    """``named`` columns with each (name, member) once; two different columns of one name are refused."""
+    first = {}
     for name, k, column in named:
-        for kind in kinds:
-            missing = [a for a in amplitudes if (name, k, kind, a) not in done]
-            for start in range(0, len(missing), batch_size):
-                batch = missing[start:start + batch_size]
-                results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
-                rows = [result_row(name, res, settings[(name, k)]) for res in results]
-                done.update({(name, k, kind, row["amplitude"]): row for row in rows})
-                if table is not None:
-                    _append(table, rows)
-                bar.update(len(batch))
-    bar.close()
-    return [done[key] for key in order]
+        other = first.setdefault((name, k), column)
+        if other is not column and not _same_column(other, column):
+            raise ValueError(f"columns: two different columns are both named {name!r} (member {k}): their "
+                             "rows could not be told apart; pass them as files or shipped names")
+    return [(name, k, column) for (name, k), column in first.items()]
 
 
-def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
-    """The rows of ``table`` made with ``settings`` (per (column name,
-    member); a setting the table lacks reads as in ``defaults``), by (column,
-    member, kind, amplitude), among the ``requested`` (kind, amplitude)
-    pulses (other rows stay in the table, unchecked); the table is made ready
-    to append to (torn last line cut off, header brought up to ``COLUMNS``)."""
-    table = checks.writable_file(table)
-    if not table.exists():
-        return {}
-    rows, intact = _read(table)
-    if intact < table.stat().st_size or (rows and set(rows[0]) != set(COLUMNS)):
-        write_table(table, rows)
+def _same_column(a: Column, b: Column) -> bool:
+    return (a.width == b.width and material_text(a.material) == material_text(b.material)
+            and all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("position", "radius", "group")))
+
+
+@contextlib.contextmanager
+def _writing(table):
+    """The :class:`jaxwave.tables.Table` of ``table`` (a path: opened and
+    locked here, closed on any exit; a Table: as given; None: None)."""
+    if table is None or isinstance(table, tables.Table):
+        yield table
+        return
+    with tables.open_table(checks.writable_file(table)) as handle:
+        yield handle
+
+
+def _announce(named, kinds, amplitudes, done, handle, progress, pulse_options):
+    """Say (with ``progress``) how many pulses will run, and warn of a costly sweep, before the first runs."""
+    to_run = [(column, kind, a) for name, k, column in named for kind in kinds for a in amplitudes
+              if (name, k, kind, a) not in done]
+    spec = pulse_spec(**{key: v for key, v in pulse_options.items() if key != "material"})
+    runs = 2 if spec.subtract_control else 1
+    checks.run_cost(spec.n_steps, sum(c.n_particles for c, _, _ in to_run) * spec.n_steps * runs,
+                    spec.precision, f"this sweep's {len(to_run)} pulses")
+    if progress:
+        kept = f" ({len(done)} already in {handle.path})" if done else ""
+        print(f"{len(to_run)} pulses to run{kept}", file=sys.stderr)
+
+
+def _resume(table: tables.Table, settings: dict, defaults: dict, requested: set) -> dict:
+    """The rows of the open ``table`` made with ``settings`` (per (column
+    name, member); a setting the table lacks reads as in ``defaults``), by
+    (column, member, kind, amplitude), among the ``requested`` (kind,
+    amplitude) pulses (other rows stay in the table, unchecked)."""
     done = {}
-    for number, row in enumerate(rows, start=1):
+    for number, row in enumerate(table.rows, start=1):
         member = int(setting_text("member", row.get("member")) or 0)
         key = (row["column"], member)
         if key not in settings or (row["kind"], row["amplitude"]) not in requested:
@@ -280,17 +261,12 @@ def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
         differ = [key for key in SETTINGS if got[key] != setting_text(key, wanted[key])]
         if differ:
             raise ValueError(
-                f"{table}: row {number} ({row['column']}, {row['kind']}, amplitude {row['amplitude']:g}) was made with "
-                + ", ".join(f"{k}={got[k] or 'default'}" for k in differ) + "; this sweep asks "
+                f"{table.path}: row {number} ({row['column']}, {row['kind']}, amplitude {row['amplitude']:g}) was made "
+                "with " + ", ".join(f"{k}={got[k] or 'default'}" for k in differ) + "; this sweep asks "
                 + ", ".join(f"{k}={setting_text(k, wanted[k]) or 'default'}" for k in differ)
                 + ": a table resumes only rows of the same settings; write to another table or remove that row")
         done[(row["column"], member, row["kind"], row["amplitude"])] = row
     return done
-
-
-def _cell(value):
-    """A result as a table cell: "" for None and NaN (read back as NaN)."""
-    return "" if value is None or (isinstance(value, float) and np.isnan(value)) else value
 
 
 def write_ensemble_table(path, rows: list[dict]):
@@ -299,31 +275,5 @@ def write_ensemble_table(path, rows: list[dict]):
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["column"])
     writer.writeheader()
-    writer.writerows([{k: _cell(v) for k, v in row.items()} for row in rows])
+    writer.writerows([{k: tables.cell(v) for k, v in row.items()} for row in rows])
     path.write_text(text.getvalue())
-
-
-def write_table(path, rows):
-    """Write sweep rows as a new CSV table (replacing ``path`` in one step)."""
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    partial.unlink(missing_ok=True)
-    _append(partial, rows)
-    os.replace(partial, path)
-
-
-def _append(path, rows):
-    """Append ``rows`` (and the header, to a new file) in one write, flushed to disk."""
-    path = Path(path)
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=COLUMNS)
-    if not path.exists() or path.stat().st_size == 0:
-        writer.writeheader()
-    for row in rows:
-        cells = {key: setting_text(key, row.get(key)) for key in SETTINGS}
-        times = " ".join(repr(float(t)) for t in row["arrival_times"])
-        writer.writerow({**{k: _cell(row.get(k)) for k in RESULTS}, **cells, "arrival_times": times})
-    with open(path, "a", newline="") as f:
-        f.write(text.getvalue())
-        f.flush()
-        os.fsync(f.fileno())

@@ -230,7 +230,7 @@ def test_read_table_and_fit_table_round_trip(tmp_path):
     table = read_table(path)
     assert len(table) == len(rows)
     assert table[0]["kind"] == "P" and table[0]["note"] == "seed column"
-    assert table[3]["wave_speed"] is None
+    assert math.isnan(table[3]["wave_speed"])   # a blank number reads as NaN, as in every table jaxwave reads
     assert table[4]["wave_speed"] == rows[4]["wave_speed"]  # repr round-trips floats exactly
 
     result = json.loads(json.dumps(fit_table(path, shared_exponent=True), allow_nan=False))

@@ -1,0 +1,344 @@
+"""Result tables (CSV): the one reader and writer of sweep tables, their
+ensemble tables and the tables ``jaxwave fit`` reads.
+
+* Reading (:func:`read_table`): a header line, then one row per line. A
+  text column (``TEXT``, or any column with a cell that is not a number)
+  reads as str, a blank cell as ""; every other column as floats, a blank
+  cell as NaN; ``arrival_times`` as an array (s), ``n_particles`` and
+  ``n_steps`` as ints. A last line cut short by an interrupted write is
+  dropped with a :class:`TornRowWarning`.
+* Identity (:func:`row_key`): a row is the pulse (column, member, kind,
+  amplitude, every setting of ``SETTINGS``), numbers compared as numbers
+  (``1e-3`` and ``0.001`` are one amplitude). A table holds each pulse at
+  most once: :func:`check_unique` refuses one that does not, naming the
+  rows, and :func:`repair` (``jaxwave repair TABLE``) keeps the first of
+  each.
+* Writing (:func:`open_table`, :func:`append_rows`): one writer at a time. A
+  writer holds an exclusive lock on ``TABLE.lock`` beside the table (its pid
+  and host written in it) for as long as it writes; the operating system
+  releases it on any exit, so a lock file left by a killed writer is taken
+  over. A second writer is refused at once with a :class:`TableLocked`
+  naming the holder. Each append is one write, flushed to disk.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import os
+import socket
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit", "speed_below_top",
+           "bins_below_top", "vy_over_vx", "induced_pressure", "induced_pressure_piston", "stable_pressure",
+           "n_particles", "n_steps", "seconds", "arrival_times")
+# Settings that change a row's result; a table written without one of them
+# reads as its default (FALLBACK_DEFAULTS).
+FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
+INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
+TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control")
+SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision", "material", "n_bins", "binning",
+            "subtract_control", "friction", "shear_depth", "member")
+COLUMNS = RESULTS + SETTINGS
+TEXT = ("column", "kind") + TEXT_SETTINGS
+INTEGERS = ("n_particles", "n_steps")
+FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "member": 0}
+IDENTITY = ("column", "member", "kind", "amplitude") + tuple(k for k in SETTINGS if k != "member")
+NAMED = ("column", "kind", "amplitude")     # a table with these columns holds pulses (and so unique rows)
+LOCK_WAIT = 0.5                             # s: how long to wait for a new holder to write its pid
+
+
+class TornRowWarning(UserWarning):
+    """A table's last line was cut short (an interrupted write) and is dropped."""
+
+
+class StaleLockWarning(UserWarning):
+    """A table's lock file was left by a writer that no longer holds it (killed) and is taken over."""
+
+
+class TableLocked(ValueError):
+    """Another process is writing the table."""
+
+
+def setting_text(key: str, value) -> str:
+    """One setting or identity cell as the text compared (None, "" and NaN read as "")."""
+    if value is None or value == "" or (isinstance(value, float) and np.isnan(value)):
+        return ""
+    if key in INT_SETTINGS:
+        return str(int(float(value)))
+    return repr(float(value)) if key in FLOAT_SETTINGS or key == "amplitude" else str(value)
+
+
+def row_key(row: dict, keys=IDENTITY) -> tuple:
+    """The identity of a row: its ``keys`` cells as compared text (a blank member is member 0)."""
+    return tuple(setting_text(k, row.get(k)) or ("0" if k == "member" else "") for k in keys)
+
+
+def identity_keys(header) -> tuple:
+    """The identity columns a table with this ``header`` has (empty if it does not name pulses)."""
+    return tuple(k for k in IDENTITY if k in header) if set(NAMED) <= set(header) else ()
+
+
+def read_table(path) -> list[dict]:
+    """The rows of a CSV table (module docstring for how cells read)."""
+    return _read(Path(path))[0]
+
+
+def _read(path: Path) -> tuple[list[dict], int]:
+    """(rows, the byte length of the table's intact lines)."""
+    header, cells, intact = _lines(path)
+    columns = {key: [row[i] for row in cells] for i, key in enumerate(header)}
+    typed = {key: _typed(key, values) for key, values in columns.items()}
+    return [{key: typed[key][n] for key in header} for n in range(len(cells))], intact
+
+
+def _lines(path: Path) -> tuple[list[str], list[list[str]], int]:
+    """(header, each row's cells, the byte length of the intact lines) of a CSV table."""
+    data = path.read_bytes()
+    intact = len(data) if data.endswith(b"\n") else data.rfind(b"\n") + 1
+    lines = data[:intact].decode().splitlines()
+    if intact < len(data):
+        what = f"row {len(lines)}" if lines else "the header"
+        warnings.warn(f"{path}: dropped {what}, its last line, cut short by an interrupted write: "
+                      f"{data[intact:intact + 60].decode(errors='replace')!r}...", TornRowWarning, stacklevel=4)
+    if not lines:
+        return [], [], 0
+    parsed = list(csv.reader(lines))
+    header = [key.strip() for key in parsed[0]]
+    for number, cells in enumerate(parsed[1:], start=1):
+        if len(cells) != len(header):
+            raise ValueError(f"{path}: row {number} has {len(cells)} cells, the header {len(header)}: "
+                             "not a table jaxwave wrote, or edited by hand")
+    return header, parsed[1:], intact
+
+
+def _typed(key: str, values: list[str]) -> list:
+    """One column's cells as text ("" blank), arrays, ints or floats (NaN blank)."""
+    if key == "arrival_times":
+        return [np.array([float(v) for v in cell.split()]) for cell in values]
+    numbers = None if key in TEXT else _numbers(values)
+    if numbers is None:
+        return [cell.strip() for cell in values]
+    if key in INTEGERS:
+        return [int(v) if np.isfinite(v) and v == int(v) else v for v in numbers]
+    return numbers
+
+
+def _numbers(values: list[str]) -> list[float] | None:
+    """The cells as floats (blank and "None": NaN), or None if one is not a number."""
+    try:
+        return [float("nan") if v.strip() in ("", "None") else float(v) for v in values]
+    except ValueError:
+        return None
+
+
+def duplicate_rows(rows: list[dict], keys=IDENTITY) -> list[list[int]]:
+    """Row numbers (from 1) of each pulse that ``rows`` hold more than once, first row first."""
+    seen = {}
+    for number, row in enumerate(rows, start=1):
+        seen.setdefault(row_key(row, keys), []).append(number)
+    return [numbers for numbers in seen.values() if len(numbers) > 1]
+
+
+def check_unique(path, rows: list[dict], header=None) -> None:
+    """Refuse (``ValueError``) a table whose ``rows`` hold a pulse twice: the
+    message names the rows and the command that repairs it."""
+    keys = identity_keys(header if header is not None else (rows[0] if rows else ()))
+    if not keys:
+        return
+    repeats = duplicate_rows(rows, keys)
+    if repeats:
+        shown = "; ".join(_repeat_text(rows, numbers) for numbers in repeats[:3])
+        more = f"; and {len(repeats) - 3} more pulses" if len(repeats) > 3 else ""
+        raise ValueError(f"{path}: the table holds a pulse more than once: {shown}{more}; a table holds each "
+                         f"pulse once (a repeat would count twice in fits): keep the first of each with "
+                         f"`jaxwave repair {path}`")
+
+
+def _repeat_text(rows, numbers) -> str:
+    row = rows[numbers[0] - 1]
+    member = f", member {setting_text('member', row.get('member')) or 0}" if "member" in row else ""
+    where = ", ".join(map(str, numbers[:-1])) + f" and {numbers[-1]}"
+    return f"rows {where} are {row['column']}{member}, {row['kind']}, amplitude {float(row['amplitude']):g}"
+
+
+class Table:
+    """A table open for writing: its lock is held until :meth:`close` (or the
+    end of a ``with`` block). ``rows``: the rows it holds (read when opened,
+    then each appended row)."""
+
+    def __init__(self, path, name: str = "table"):
+        self.path = Path(path)
+        self.lock_path = self.path.with_name(self.path.name + ".lock")
+        self._fd = _lock(self.path, self.lock_path, name)
+        try:
+            self.rows = _prepared(self.path)
+        except BaseException:
+            self.close()
+            raise
+        self._keys = {row_key(row) for row in self.rows}
+
+    def close(self) -> None:
+        """Release the lock (the lock file is removed)."""
+        if self._fd is not None:
+            self.lock_path.unlink(missing_ok=True)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "Table":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_table(path, name: str = "table") -> Table:
+    """``path`` open for appending sweep rows (:class:`Table`): locked, its
+    rows read and checked (:func:`check_unique`), a torn last line cut off
+    and an older header brought up to ``COLUMNS``. ``name``: the argument
+    that gave the path, for messages."""
+    return Table(path, name)
+
+
+def append_rows(table: Table, rows: list[dict]) -> None:
+    """Append ``rows`` (and the header, to a new file) to the open ``table``
+    in one write, flushed to disk; a pulse the table holds already is a ValueError."""
+    if table._fd is None:
+        raise ValueError(f"{table.path}: the table is closed")
+    keys = [row_key(row) for row in rows]
+    again = [row for row, key in zip(rows, keys) if key in table._keys]
+    if again or len(set(keys)) < len(keys):
+        first = again[0] if again else rows[0]
+        raise ValueError(f"{table.path}: already holds the pulse {first['column']}, {first['kind']}, amplitude "
+                         f"{first['amplitude']:g} with these settings; a table holds each pulse once")
+    _write(table.path, rows, "a")
+    table.rows += rows
+    table._keys.update(keys)
+
+
+def write_table(path, rows: list[dict]) -> None:
+    """Write sweep rows as a new CSV table (replacing ``path`` in one step)."""
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    _write(partial, rows, "w")
+    os.replace(partial, path)
+
+
+def rows_text(rows: list[dict], header: bool) -> str:
+    """Sweep rows as CSV lines (``COLUMNS``; with the ``header`` line first)."""
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=COLUMNS)
+    if header:
+        writer.writeheader()
+    for row in rows:
+        cells = {key: setting_text(key, row.get(key)) for key in SETTINGS}
+        times = " ".join(repr(float(t)) for t in row["arrival_times"])
+        writer.writerow({**{k: cell(row.get(k)) for k in RESULTS}, **cells, "arrival_times": times})
+    return text.getvalue()
+
+
+def _write(path: Path, rows: list[dict], mode: str) -> None:
+    new = mode == "w" or not path.exists() or path.stat().st_size == 0
+    with open(path, mode, newline="") as f:
+        f.write(rows_text(rows, header=new))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def cell(value):
+    """A result as a table cell: "" for None and NaN (read back as NaN)."""
+    return "" if value is None or (isinstance(value, float) and np.isnan(value)) else value
+
+
+def _prepared(path: Path) -> list[dict]:
+    """The rows of the sweep table ``path`` (none if there is no file yet),
+    checked, with a torn last line cut off and the header brought up to ``COLUMNS``."""
+    if not path.exists():
+        return []
+    rows, intact = _read(path)
+    missing = [k for k in ("column", "kind", "amplitude", "n_particles", "n_steps") if rows and k not in rows[0]]
+    if missing:
+        raise ValueError(f"{path}: not a sweep table (no column {', '.join(missing)})")
+    check_unique(path, rows)
+    if intact < path.stat().st_size or (rows and set(rows[0]) != set(COLUMNS)):
+        write_table(path, rows)
+    return rows
+
+
+def _lock(path: Path, lock_path: Path, name: str) -> int:
+    """Hold the exclusive lock of ``lock_path`` (its file descriptor), with this process's pid and host in it."""
+    while True:
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:
+            raise ValueError(f"{name} {str(path)!r}: cannot make its lock file {lock_path}: "
+                             f"{err.strerror or err}") from err
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _holder(fd)
+            os.close(fd)
+            raise TableLocked(f"{name} {str(path)!r} is being written by another process ({holder}; lock file "
+                              f"{lock_path}): one process writes a table at a time; wait for it to finish, or "
+                              "write to another table") from None
+        if _is_current(fd, lock_path):   # not a lock file that its last holder removed as we opened it
+            break
+        os.close(fd)
+    left = os.pread(fd, 200, 0).decode(errors="replace").strip()
+    if left:
+        warnings.warn(f"{lock_path}: took over the lock left by {left}, which no longer holds it (a writer "
+                      "that was killed)", StaleLockWarning, stacklevel=4)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+    return fd
+
+
+def _holder(fd: int) -> str:
+    """The holder a lock file names ("pid N on HOST"), waiting ``LOCK_WAIT`` s for a new holder to write it."""
+    deadline = time.monotonic() + LOCK_WAIT
+    while True:
+        text = os.pread(fd, 200, 0).decode(errors="replace").strip()
+        if text or time.monotonic() > deadline:
+            return text or "pid not yet written"
+        time.sleep(0.01)
+
+
+def _is_current(fd: int, lock_path: Path) -> bool:
+    try:
+        return os.fstat(fd).st_ino == os.stat(lock_path).st_ino
+    except FileNotFoundError:
+        return False
+
+
+def repair(path) -> list[list[int]]:
+    """Keep the first row of each pulse that the table at ``path`` holds more
+    than once (the table is locked meanwhile and replaced in one step; other
+    lines are kept as they are); returns the row numbers (from 1) of each
+    repeated pulse, the kept row first (empty: nothing to repair)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no table {str(path)!r}")
+    lock_path = path.with_name(path.name + ".lock")
+    fd = _lock(path, lock_path, "table")
+    try:
+        header, cells, intact = _lines(path)
+        keys = identity_keys(header)
+        if not keys:
+            raise ValueError(f"{path}: the table names no pulses (it needs columns {', '.join(NAMED)})")
+        rows = [dict(zip(header, c)) for c in cells]
+        repeats = duplicate_rows(rows, keys)
+        dropped = {n for numbers in repeats for n in numbers[1:]}
+        if repeats or intact < path.stat().st_size:
+            lines = path.read_bytes()[:intact].decode().splitlines(keepends=True)
+            partial = path.with_name(path.name + ".partial")
+            partial.write_text("".join(line for n, line in enumerate(lines) if n not in dropped))
+            os.replace(partial, path)
+        return repeats
+    finally:
+        lock_path.unlink(missing_ok=True)
+        os.close(fd)
