@@ -279,6 +279,27 @@ def largest_timestep(column: Column, kind: str, amplitude: float, period: float 
     return dt if kind == "compression" else min(dt, period / 10)
 
 
+def check_drive_timestep(column: Column, spec: PulseSpec, amplitude: float, material: Material | None = None):
+    """Refuse a ``spec.dt`` too large for the grain speed that ``amplitude``
+    drives (:func:`largest_timestep`), naming the amplitude and the largest
+    amplitude that dt takes; where the drive is slower than 1 m/s the
+    amplitude does not set the limit (the run's own check applies)."""
+    closing = 2 * drive_speed(spec.kind, amplitude, spec.period)
+    largest = largest_timestep(column, spec.kind, amplitude, spec.period, material)
+    if closing <= 1.0 or spec.dt <= largest:
+        return
+    material = column.material if material is None else material
+    r_min = float(column.radius[column.group == 0].min())
+    t_c_at_1 = float(hertz_collision_time(material, 2 * r_min, 1.0))
+    fastest = min((t_c_at_1 / (STEPS_PER_COLLISION * spec.dt)) ** 5, checks.MAX_STEP_TRAVEL * r_min / spec.dt)
+    unit, drive = ("m/s", "the piston moves") if spec.kind == "compression" else ("m", "the drive moves grains")
+    most = fastest / 2 if spec.kind == "compression" else fastest / 2 * spec.period / (2 * np.pi)
+    raise ValueError(f"amplitude {amplitude:g} {unit} is too large for dt = {spec.dt:g} s: the amplitude sets the "
+                     f"grain speed ({drive} at up to {closing / 2:.3g} m/s, so grains close at {closing:.3g} m/s), "
+                     f"and dt must be <= {largest:.3g} s at that speed; use dt <= {largest:.3g} s, or an "
+                     f"amplitude <= {most:.3g} {unit} at this dt")
+
+
 def pulse(column, kind: str | None = None, amplitude: float | None = None, *, spec: PulseSpec | None = None,
           material: Material | None = None, progress: bool | None = None, batched: bool | None = None,
           **settings):
@@ -301,7 +322,8 @@ def pulse(column, kind: str | None = None, amplitude: float | None = None, *, sp
     if isinstance(column, (list, tuple)):
         return ensemble_pulse(column, spec, material=material, progress=progress, batched=batched)
     column = _loaded(column)
-    _check_pulses(column, spec, material, batched=False)
+    _check_pulses(column, [spec], material, batched=False)
+    checks.run_cost(spec.n_steps, column.n_particles * spec.n_steps * _runs_per_pulse(spec), spec.precision)
     return _pulses(column, [spec], material, progress, batched=False)[0]
 
 
@@ -312,11 +334,13 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     columns = load_ensemble(list(columns))
     if not columns:
         raise ValueError("an ensemble must hold at least one column")
+    checks.run_cost(spec.n_steps, sum(c.n_particles for c in columns) * spec.n_steps * _runs_per_pulse(spec),
+                    spec.precision, f"this pulse on {len(columns)} packings")
     materials = {material_key(column.material if material is None else material) for column in columns}
     one_by_one = spec.subtract_control or len(materials) > 1 or len(columns) == 1
     batched = (jax.default_backend() != "cpu" if batched is None else batched) and not one_by_one
     for column in columns:
-        _check_pulses(column, spec, material, batched)
+        _check_pulses(column, [spec], material, batched)
     if one_by_one:
         return EnsemblePulse(tuple(_pulses(column, [spec], material, progress, batched=False)[0]
                                    for column in columns))
@@ -326,8 +350,20 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     scenes = [scene.with_height(top) for scene in scenes]
     bins = [_bin_spec(column, spec) for column in columns]
     runs = _run_scenes(scenes, material, spec, bins, _run_options(spec, spec.amplitude, progress), batched)
+    _record_throughput(runs, spec.precision)
     return EnsemblePulse(tuple(_result(spec, column, material, res, (res.body_force[:, 0], res.wall_force))
                                for column, res in zip(columns, runs)))
+
+
+def _runs_per_pulse(spec: PulseSpec) -> int:
+    """Runs per pulse: 2 with ``subtract_control`` (the pulse and its control)."""
+    return 2 if spec.subtract_control else 1
+
+
+def _record_throughput(runs, precision: str):
+    """Record the particle-steps/s of finished ``runs`` for the next cost estimates (:func:`checks.run_cost`)."""
+    checks.record_throughput(sum(r.scene.n_particles * r.n_steps for r in runs), sum(r.wall_seconds for r in runs),
+                             precision)
 
 
 def material_key(material: Material) -> tuple:
@@ -341,12 +377,14 @@ def _loaded(column) -> Column:
     return column if isinstance(column, Column) else load_column(column)
 
 
-def _check_pulses(column: Column, spec: PulseSpec, material: Material | None, batched: bool):
-    """Every check of pulses ``spec`` on ``column`` (before anything compiles)."""
+def _check_pulses(column: Column, specs, material: Material | None, batched: bool):
+    """Every check of the pulses ``specs`` (one kind) on ``column``, before anything compiles."""
+    spec = specs[0]
     if (batched or spec.subtract_control) and spec.skin is not None:
         raise ValueError("skin is not an option of batched pulses or of subtract_control (they use the default)")
     check_pulse_on_column(column, spec, material)
     check_precision(column, spec.precision, material)
+    check_drive_timestep(column, spec, max(s.amplitude for s in specs), material)
 
 
 def _bin_spec(column: Column, spec: PulseSpec) -> BinSpec:
@@ -385,7 +423,7 @@ def pulses(column, kind: str | None = None, amplitudes=(1e-3,), *, spec: PulseSp
         raise ValueError("amplitudes must hold at least one amplitude")
     specs = [pulse_spec(spec, kind=kind, amplitude=a.item(), **settings) for a in amplitudes]
     column = _loaded(column)
-    _check_pulses(column, specs[0], material, batched)
+    _check_pulses(column, specs, material, batched)
     return _pulses(column, specs, material, progress, batched)
 
 
@@ -407,6 +445,7 @@ def _pulses(column: Column, specs, material: Material | None, progress, batched:
     else:
         runs = _run_scenes(scenes, material, spec, bins, options, batched)
         forces = [(res.body_force[:, 0], res.wall_force) for res in runs]
+    _record_throughput(runs, spec.precision)
     return [_result(s, column, material, res, f) for s, res, f in zip(specs, runs, forces)]
 
 
