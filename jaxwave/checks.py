@@ -25,8 +25,8 @@ MAX_STEP_TRAVEL = 0.5
 # A bin thinner than this many mean grain diameters holds too few grains:
 # per-bin energies and stresses jump as single centres cross its edges.
 MIN_BIN_DIAMETERS = 1.0
-# A run longer than this many steps, or estimated (from the last measured
-# particle-steps/s on this machine) to take longer than this, says so first.
+# A run longer than this many steps, or estimated (at the fastest particle-steps/s
+# measured on this machine) to take longer than this, says so first.
 MAX_STEPS = 10**6
 MAX_SECONDS = 3600.0
 THROUGHPUT_FILE = "throughput.json"    # beside the compilation cache: {"<backend> <precision>": particle-steps/s}
@@ -130,14 +130,21 @@ def output_folder(path, name: str = "--out") -> Path:
     return path
 
 
-def writable_file(path, name: str = "table") -> Path:
-    """A file path the caller can append to (tried: opened for appending;
-    a file created by the try is removed)."""
+def file_path(path, name: str = "table") -> Path:
+    """A file path in an existing folder (not itself a folder)."""
     path = Path(path)
     if not path.parent.is_dir():
         raise ValueError(f"{name} {str(path)!r}: folder {str(path.parent)!r} does not exist")
     if path.is_dir():
         raise ValueError(f"{name} {str(path)!r} is a folder, not a file")
+    return path
+
+
+def writable_file(path, name: str = "table") -> Path:
+    """A file path the caller can append to (tried: opened for appending;
+    a file created by the try is removed, so a table is tried only under
+    its lock: :func:`jaxwave.tables.open_table`)."""
+    path = file_path(path, name)
     existed = path.exists()
     try:
         with open(path, "a"):
@@ -172,15 +179,17 @@ def bin_resolution(n_bins: int, bed_height: float, mean_diameter: float):
 def run_cost(n_steps: int, particle_steps: float, precision: str, what: str = "this run"):
     """Warn (:class:`CostWarning`) before a run of ``n_steps`` steps per pulse
     and ``particle_steps`` in all that exceeds ``MAX_STEPS`` steps, or
-    ``MAX_SECONDS`` at the last particle-steps/s measured on this machine
-    (:func:`record_throughput`; none recorded: no estimate)."""
+    ``MAX_SECONDS`` at the fastest particle-steps/s measured on this machine
+    (:func:`record_throughput`; none recorded: no estimate). A run's time
+    includes its compilation, so the fastest run is the closest to the
+    stepping speed, and the estimate errs short."""
     reasons = []
     if n_steps > MAX_STEPS:
         reasons.append(f"{n_steps:,} steps per pulse (more than {MAX_STEPS:,})")
     rate = measured_throughput(precision)
     if rate and particle_steps / rate > MAX_SECONDS:
         reasons.append(f"about {particle_steps / rate / 3600:.2g} h ({particle_steps:.3g} particle-steps at the "
-                       f"{rate:.3g} particle-steps/s last measured here)")
+                       f"{rate:.3g} particle-steps/s measured here)")
     if reasons:
         warnings.warn(f"{what} will take {' and '.join(reasons)}; a larger dt or a shorter duration costs less",
                       CostWarning, stacklevel=3)
@@ -206,16 +215,17 @@ def _recorded() -> dict:
 
 
 def measured_throughput(precision: str) -> float | None:
-    """The particle-steps/s last recorded on this machine for this backend and ``precision``, or None."""
+    """The fastest particle-steps/s recorded on this machine for this backend and ``precision``, or None."""
     rate = _recorded().get(_throughput_key(precision))
     return float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
 
 
 def record_throughput(particle_steps: float, seconds: float, precision: str):
-    """Record a finished run's particle-steps/s (only for :func:`run_cost`'s
-    estimates; nothing is recorded when the cache is off or unwritable)."""
+    """Record a finished run's particle-steps/s if it is the fastest yet (only
+    for :func:`run_cost`'s estimates; nothing is recorded when the cache is
+    off or unwritable)."""
     path = _throughput_path()
-    if path is None or not seconds > 0:
+    if path is None or not seconds > 0 or particle_steps / seconds <= (measured_throughput(precision) or 0):
         return
     record = {**_recorded(), _throughput_key(precision): particle_steps / seconds}
     try:

@@ -135,8 +135,10 @@ def check_geometry(source, position, radius, width: float, ids=None, what: str =
     worst = np.flatnonzero(strain > MAX_OVERLAP)
     if len(worst):
         k = worst[np.argmax(strain[worst])]
-        raise ValueError(f"{source}: {what} {ids[a[k]]} and {what} {ids[b[k]]} overlap by {strain[k]:.3g} R_eff, "
-                         f"more than the {MAX_OVERLAP:g} R_eff a Hertz contact holds (two particles in one place?)"
+        i, j = sorted((a[k], b[k]))
+        apart = radius[i] + radius[j] - strain[k] * radius[i] * radius[j] / (radius[i] + radius[j])
+        raise ValueError(f"{source}: {what} {ids[i]} and {what} {ids[j]} overlap by {strain[k]:.3g} R_eff "
+                         f"(centres {apart:.3g} m apart), more than the {MAX_OVERLAP:g} R_eff a Hertz contact holds"
                          f"{_and_more(len(worst), 'such pairs')}")
 
 

@@ -78,7 +78,7 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
 def _open_table(folder: Path) -> tables.Table:
     """``folder/sweep.csv`` (the folder made) open for writing: locked and checked."""
     checks.output_folder(folder, "--out")
-    return tables.open_table(checks.writable_file(folder / "sweep.csv", "--out"), "--out")
+    return tables.open_table(folder / "sweep.csv", "--out")
 
 
 def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: float, ensemble, progress,

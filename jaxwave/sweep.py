@@ -171,19 +171,19 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     with _writing(table) as handle:
         done = _resume(handle, settings, defaults, requested) if handle is not None else {}
         _announce(named, kinds, amplitudes, done, handle, progress, pulse_options)
-        bar = tqdm(total=len(order), initial=sum(key in done for key in order), unit="pulse", disable=not progress)
-        for name, k, column in named:
-            for kind in kinds:
-                missing = [a for a in amplitudes if (name, k, kind, a) not in done]
-                for start in range(0, len(missing), batch_size):
-                    batch = missing[start:start + batch_size]
-                    results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
-                    rows = [result_row(name, res, settings[(name, k)]) for res in results]
-                    done.update({(name, k, kind, row["amplitude"]): row for row in rows})
-                    if handle is not None:
-                        tables.append_rows(handle, rows)
-                    bar.update(len(batch))
-        bar.close()
+        with tqdm(total=len(order), initial=sum(key in done for key in order), unit="pulse",
+                  disable=not progress) as bar:
+            for name, k, column in named:
+                for kind in kinds:
+                    missing = [a for a in amplitudes if (name, k, kind, a) not in done]
+                    for start in range(0, len(missing), batch_size):
+                        batch = missing[start:start + batch_size]
+                        results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
+                        rows = [result_row(name, res, settings[(name, k)]) for res in results]
+                        done.update({(name, k, kind, row["amplitude"]): row for row in rows})
+                        if handle is not None:
+                            tables.append_rows(handle, rows)
+                        bar.update(len(batch))
     return [done[key] for key in order]
 
 
@@ -228,7 +228,7 @@ def _writing(table):
     if table is None or isinstance(table, tables.Table):
         yield table
         return
-    with tables.open_table(checks.writable_file(table)) as handle:
+    with tables.open_table(table) as handle:
         yield handle
 
 

@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import checks
+
 RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "wave_speed_fit", "speed_below_top",
            "bins_below_top", "vy_over_vx", "induced_pressure", "induced_pressure_piston", "stable_pressure",
            "n_particles", "n_steps", "seconds", "arrival_times")
@@ -173,10 +175,11 @@ class Table:
     then each appended row)."""
 
     def __init__(self, path, name: str = "table"):
-        self.path = Path(path)
+        self.path = checks.file_path(path, name)
         self.lock_path = self.path.with_name(self.path.name + ".lock")
         self._fd = _lock(self.path, self.lock_path, name)
         try:
+            checks.writable_file(self.path, name)     # tried under the lock: the try may create and remove it
             self.rows = _prepared(self.path)
         except BaseException:
             self.close()
@@ -276,7 +279,7 @@ def _lock(path: Path, lock_path: Path, name: str) -> int:
         try:
             fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as err:
-            raise ValueError(f"{name} {str(path)!r}: cannot make its lock file {lock_path}: "
+            raise ValueError(f"{name} {str(path)!r} is not writable: cannot make its lock file {lock_path}: "
                              f"{err.strerror or err}") from err
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -320,7 +323,7 @@ def repair(path) -> list[list[int]]:
     than once (the table is locked meanwhile and replaced in one step; other
     lines are kept as they are); returns the row numbers (from 1) of each
     repeated pulse, the kept row first (empty: nothing to repair)."""
-    path = Path(path)
+    path = checks.file_path(path)
     if not path.is_file():
         raise ValueError(f"no table {str(path)!r}")
     lock_path = path.with_name(path.name + ".lock")

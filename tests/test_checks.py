@@ -1,5 +1,6 @@
 """Bad input is a clear ValueError (or a ResolutionWarning) before anything compiles or runs."""
 
+import re
 import warnings
 
 import numpy as np
@@ -123,3 +124,49 @@ def test_sweep_into_an_unwritable_place_fails_before_the_first_pulse(chains, no_
         jw.sweep([chains], [1e-5], ["P"], table=tmp_path / "missing" / "sweep.csv", progress=False)
     with pytest.raises(ValueError, match="table '/proc/sweep.csv' is not writable"):
         jw.sweep([chains], [1e-5], ["P"], table="/proc/sweep.csv", progress=False)
+
+
+def test_an_amplitude_too_large_for_dt_says_that_it_sets_the_grain_speed(chains, no_runs):
+    from jaxwave.engine.runs import check_timestep
+    from jaxwave.pulse import drive_speed, largest_timestep
+    message = (r"amplitude 0.5 m is too large for dt = 1e-06 s: the amplitude sets the grain speed \(the drive moves "
+               r"grains at up to 7.48e\+04 m/s, so grains close at 1.5e\+05 m/s\), and dt must be <= (\S+) s at that "
+               r"speed; use dt <= \S+ s, or an amplitude <= (\S+) m at this dt")
+    with pytest.raises(ValueError, match=message) as refused:
+        jw.pulse(chains, "P", 0.5)
+    with pytest.raises(ValueError, match=message):
+        jw.sweep([chains], [1e-5, 0.5], ["P"], progress=False)
+    largest_dt, largest_amplitude = (float(v) for v in re.search(message, str(refused.value)).groups())
+    # the engine's own timestep check (eq. 1 and the travel per step) agrees with both suggestions
+    scene = jw.PulseSpec(amplitude=0.5, dt=largest_dt).scene(chains)
+    check_timestep(scene, chains.material, largest_dt, 2 * drive_speed("P", 0.5))
+    with pytest.raises(ValueError, match="dt must be <="):
+        check_timestep(scene, chains.material, 1.01 * largest_dt, 2 * drive_speed("P", 0.5))
+    assert largest_timestep(chains, "P", 0.999 * largest_amplitude) >= 1e-6 > largest_timestep(
+        chains, "P", 1.001 * largest_amplitude)
+
+
+def test_a_costly_run_says_so_before_it_starts(chains, no_runs, monkeypatch, tmp_path):
+    monkeypatch.setenv("JAXWAVE_CACHE", str(tmp_path))
+    with pytest.warns(checks.CostWarning, match=r"this run will take 1,500,000 steps per pulse \(more than "
+                                                r"1,000,000\); a larger dt or a shorter duration costs less"):
+        with pytest.raises(AssertionError, match="a pulse ran"):
+            jw.pulse(chains, "P", 1e-6, dt=1e-9, duration=1.5e-3)
+    checks.record_throughput(2e3, 2.0, "f64")             # 1e3 particle-steps/s, the fastest yet
+    checks.record_throughput(2e2, 2.0, "f64")             # slower (a run that was mostly compilation): kept out
+    assert checks.measured_throughput("f64") == 1e3 and checks.measured_throughput("f32") is None
+    steps = chains.n_particles * 8000                     # 8 ms at 1 us: 4.4e6 particle-steps, 1.2 h
+    expected = f"this run will take about 1.2 h ({steps:.3g} particle-steps at the 1e+03 particle-steps/s measured"
+    with pytest.warns(checks.CostWarning, match=re.escape(expected)):
+        with pytest.raises(AssertionError, match="a pulse ran"):
+            jw.pulse(chains, "P", 1e-6, duration=8e-3)
+    with pytest.warns(checks.CostWarning, match=r"this sweep's 2 pulses will take about 2.4 h"):
+        with pytest.raises(AssertionError, match="a pulse ran"):
+            jw.sweep([chains], [1e-6, 2e-6], ["P"], duration=8e-3, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(AssertionError, match="a pulse ran"):
+            jw.pulse(chains, "P", 1e-6, duration=4e-3)     # 0.6 h: no word
+        monkeypatch.setenv("JAXWAVE_CACHE", "0")          # no record: no estimate
+        with pytest.raises(AssertionError, match="a pulse ran"):
+            jw.pulse(chains, "P", 1e-6, duration=8e-3)

@@ -78,3 +78,32 @@ def test_ensemble_options(capsys, no_runs, tmp_path):
     unweighted = fit_power_law([100, 1e3, 1e4, 1e5], [100, 150, 300, 338])
     assert fit["b"] == pytest.approx(weighted.b, rel=1e-12) and abs(weighted.b - unweighted.b) > 0.01
     assert fit["chi2_reduced"] == pytest.approx(weighted.chi2_reduced, rel=1e-12)
+
+
+def interrupt(*args, **kwargs):
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("argv, patched, kept", [
+    (["study", "--pressures", "1000", "--ensemble", "1", "--frictions", "frictionless", "--out", "{out}"],
+     ("jaxwave.sweep", "pulses"), "the pulses finished so far are kept in {out}/<setting>/sweep.csv; run the same "
+                                  "command again to resume"),
+    (["sweep", "--columns", "seed-1000Pa", "--amplitudes", "1e-5", "--out", "{out}"], ("jaxwave.sweep", "pulses"),
+     "the pulses finished so far are kept in {out}/sweep.csv; run the same command again to resume"),
+    (["prepare", "--pressure", "1000", "--out", "{out}.npz", "--checkpoint", "{out}.ckpt.npz"],
+     ("jaxwave.prepare", "prepare_column"), "the preparation is kept in {out}.ckpt.npz; run the same command again "
+                                            "to resume"),
+    (["prepare", "--pressure", "1000", "--out", "{out}.npz"], ("jaxwave.prepare", "prepare_column"),
+     "nothing was kept: give --checkpoint FILE to make a preparation resumable"),
+    (["pulse", "seed-1000Pa"], ("jaxwave.pulse", "run"), "nothing was kept; run the command again"),
+])
+def test_ctrl_c_prints_one_line_of_what_was_kept_and_exits_130(argv, patched, kept, capsys, monkeypatch, tmp_path):
+    import importlib
+    out = tmp_path / "out"
+    monkeypatch.setattr(importlib.import_module(patched[0]), patched[1], interrupt)
+    with pytest.raises(SystemExit) as stop:
+        cli([a.format(out=out) for a in argv])
+    err = capsys.readouterr().err
+    assert stop.value.code == 130 and "Traceback" not in err, err
+    assert err.splitlines()[-1] == f"jaxwave {argv[0]}: interrupted: {kept.format(out=out)}"   # after the progress bar
+    assert not list(tmp_path.rglob("*.lock"))                # the tables' locks are released

@@ -1,0 +1,291 @@
+"""Result tables: one reader, rows keyed by their whole identity, one writer at
+a time (a real second process is refused, a killed writer's lock is taken
+over), repeated pulses refused and repaired, and, for any interleaving of
+sweeps, intruding sweeps and kills (torn writes, stale locks), a table that
+holds each pulse at most once."""
+
+import importlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import jaxwave as jw
+from jaxwave import tables
+from jaxwave.tables import (IDENTITY, StaleLockWarning, TableLocked, TornRowWarning, duplicate_rows, read_table,
+                            repair, row_key)
+
+from conftest import FakePulse, unmeasured_column
+
+TESTS = os.path.dirname(__file__)
+
+
+@pytest.fixture(scope="module")
+def stub():
+    return unmeasured_column()
+
+
+@pytest.fixture
+def fake_pulses(monkeypatch):
+    """The sweep module's pulses replaced by FakePulse; returns the list of (kind, amplitudes) run."""
+    calls = []
+
+    def fake(column, kind, amplitudes, **options):
+        calls.append((kind, list(amplitudes)))
+        return [FakePulse(kind, a) for a in amplitudes]
+    monkeypatch.setattr(importlib.import_module("jaxwave.sweep"), "pulses", fake)
+    return calls
+
+
+def test_one_reader_reads_blanks_text_and_numbers_alike(tmp_path):
+    path = tmp_path / "t.csv"
+    path.write_text("column,kind,amplitude,wave_speed,note,n_steps,arrival_times\n"
+                    "seed-1000Pa,P,0.001,,a note,4000,1e-4 2e-4\n"
+                    "1000,S,1e-3,250.5,,4000,\n")
+    rows = read_table(path)
+    assert [r["column"] for r in rows] == ["seed-1000Pa", "1000"]           # a text column stays text
+    assert np.isnan(rows[0]["wave_speed"]) and rows[1]["wave_speed"] == 250.5
+    assert rows[0]["note"] == "a note" and rows[1]["note"] == ""              # a text column's blank is ""
+    assert rows[0]["n_steps"] == 4000 and isinstance(rows[0]["n_steps"], int)
+    np.testing.assert_array_equal(rows[0]["arrival_times"], [1e-4, 2e-4])
+    assert len(rows[1]["arrival_times"]) == 0
+    from jaxwave.powerlaw import read_table as fit_reader
+    from jaxwave.sweep import read_table as sweep_reader
+    assert fit_reader is read_table and sweep_reader is read_table
+    path.write_text("kind,amplitude\nP,1e-3,7\n")
+    with pytest.raises(ValueError, match="t.csv: row 1 has 3 cells, the header 2"):
+        read_table(path)
+
+
+def test_a_row_is_keyed_by_numbers_and_every_setting():
+    row = dict(column="c", member=0.0, kind="P", amplitude=0.001, duration=8e-3, dt=1e-6, n_bins=25.0)
+    assert row_key(row) == row_key(dict(row, amplitude=1e-3, member=0, n_bins=25, duration=0.008))
+    assert row_key(dict(row, member="")) == row_key(row)                      # a blank member is member 0
+    assert row_key(dict(row, dt=2e-6)) != row_key(row) and row_key(dict(row, kind="S")) != row_key(row)
+    assert len(IDENTITY) == 4 + len(tables.SETTINGS) - 1
+    assert duplicate_rows([row, dict(row, kind="S"), dict(row, amplitude=1e-3)]) == [[1, 3]]
+
+
+def test_repeated_grid_values_run_once_and_count_once(stub, tmp_path, fake_pulses, capsys):
+    table = tmp_path / "sweep.csv"
+    rows = jw.sweep([stub, stub], [1e-3, 0.001, 2e-3], ["P", "P"], table=table)
+    assert fake_pulses == [("P", [1e-3]), ("P", [2e-3])] and len(rows) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("2 pulses to run\n") and "2/2" in err and "/4" not in err and "/8" not in err
+    assert len(read_table(table)) == 2
+    jw.sweep(["seed-1000Pa", "seed-1000Pa"], [1e-3, 0.001], ["P", "P"], table=table, progress=False)
+    assert fake_pulses[2:] == [("P", [1e-3])] and len(read_table(table)) == 3
+    other = unmeasured_column(n_layers=50)       # another column at the same P_c: the same name
+    with pytest.raises(ValueError, match="columns: two different columns are both named 'P_c=1000'"):
+        jw.sweep([stub, other], [1e-3], ["P"], progress=False)
+
+
+def test_the_cli_sweep_counts_the_pulses_that_run(tmp_path, fake_pulses, capsys):
+    from jaxwave.cli import main as cli
+    from jaxwave.io import save_column
+    path = save_column(unmeasured_column(), tmp_path / "c.npz")
+    cli(["sweep", "--columns", f"{path},{path}", "--kinds", "P,P", "--amplitudes", "1e-3,0.001",
+         "--out", str(tmp_path / "A")])
+    assert capsys.readouterr().out == f"1 pulses in {tmp_path / 'A' / 'sweep.csv'}\n"
+    assert len(read_table(tmp_path / "A" / "sweep.csv")) == 1
+
+
+def test_a_table_holding_a_pulse_twice_is_refused_by_sweep_study_and_fit_and_repaired(stub, tmp_path, fake_pulses,
+                                                                                      capsys):
+    from jaxwave.cli import main as cli
+    from jaxwave.study import study
+    table = tmp_path / "frictionless" / "sweep.csv"
+    table.parent.mkdir()
+    jw.sweep([stub], [1e-3, 2e-3, 3e-3, 4e-3], ["P"], table=table, progress=False)
+    lines = table.read_text().splitlines(keepends=True)
+    table.write_text("".join(lines + [lines[1], lines[2]]))                   # rows 1 and 2 again, as rows 5, 6
+    message = (r"sweep.csv: the table holds a pulse more than once: rows 1 and 5 are P_c=1000, member 0, P, "
+               r"amplitude 0.001; rows 2 and 6 are P_c=1000, member 0, P, amplitude 0.002; .*keep the first of "
+               r"each with `jaxwave repair .*sweep.csv`")
+    with pytest.raises(ValueError, match=message):
+        jw.sweep([stub], [1e-3], ["P"], table=table, progress=False)
+    with pytest.raises(ValueError, match=message):
+        study(tmp_path, frictions=("frictionless",), progress=False)
+    with pytest.raises(SystemExit):
+        cli(["fit", str(table), "--by", "kind", "--pressure", "confining_pressure"])
+    assert "the table holds a pulse more than once: rows 1 and 5" in capsys.readouterr().err
+    assert len(fake_pulses) == 4                                              # nothing ran on the bad table
+    cli(["repair", str(table)])
+    assert capsys.readouterr().out == (f"{table}: kept the first row of each of 2 repeated pulses and removed rows "
+                                       "5, 6 (2 rows)\n")
+    assert table.read_text() == "".join(lines)
+    assert repair(table) == [] and not table.with_name("sweep.csv.lock").exists()
+
+
+def test_the_lock_is_exclusive_released_on_any_exit_and_a_stale_one_taken_over(stub, tmp_path, fake_pulses):
+    table = tmp_path / "sweep.csv"
+    lock = tmp_path / "sweep.csv.lock"
+    with tables.open_table(table) as held:
+        assert lock.read_text().startswith(f"pid {os.getpid()} on ")
+        with pytest.raises(TableLocked, match=rf"table '{table}' is being written by another process "
+                                              rf"\(pid {os.getpid()} on .*; lock file {lock}\)"):
+            jw.sweep([stub], [1e-3], ["P"], table=table, progress=False)
+        with pytest.raises(TableLocked):
+            tables.open_table(table)
+        tables.append_rows(held, [jw.sweep([stub], [1e-3], ["P"], progress=False)[0]])
+        with pytest.raises(ValueError, match="already holds the pulse P_c=1000, P, amplitude 0.001"):
+            tables.append_rows(held, [held.rows[0]])
+        with pytest.raises(TableLocked):
+            repair(table)
+    assert not lock.exists()
+    with pytest.raises(KeyboardInterrupt):
+        with tables.open_table(table):
+            raise KeyboardInterrupt
+    assert not lock.exists()
+    lock.write_text(f"pid {dead_pid()} on elsewhere\n")                      # left by a killed writer
+    with pytest.warns(StaleLockWarning, match=rf"took over the lock left by pid {dead_pid()} on elsewhere"):
+        jw.sweep([stub], [1e-3, 2e-3], ["P"], table=table, progress=False)
+    assert [r["amplitude"] for r in read_table(table)] == [1e-3, 2e-3] and not lock.exists()
+
+
+def dead_pid(cache={}) -> int:
+    """The pid of a process that has exited."""
+    if "pid" not in cache:
+        child = subprocess.Popen([sys.executable, "-c", "pass"])
+        child.wait()
+        cache["pid"] = child.pid
+    return cache["pid"]
+
+
+RACE_SCRIPT = """
+import importlib, sys, time
+sys.path.insert(0, {tests!r})
+from conftest import FakePulse
+from jaxwave.cli import main
+def slow(column, kind, amplitudes, **options):
+    print("running", flush=True)
+    time.sleep(0.05)
+    return [FakePulse(kind, a) for a in amplitudes]
+importlib.import_module("jaxwave.sweep").pulses = slow
+main(["sweep", "--columns", {column!r}, "--amplitudes", {amplitudes!r}, "--kinds", "P,S", "--out", {out!r}])
+"""
+
+
+@pytest.fixture
+def no_estimates(monkeypatch):
+    """No record of this machine's speed (no cost estimate, here or in the processes started)."""
+    monkeypatch.setenv("JAXWAVE_CACHE", "0")
+
+
+def test_two_sweep_processes_on_one_table_one_is_refused_and_a_killed_one_is_taken_over(tmp_path, fake_pulses,
+                                                                                        no_estimates):
+    import socket
+    from jaxwave.io import save_column
+    column = str(save_column(unmeasured_column(), tmp_path / "c.npz"))
+    amplitudes = [float(f"{a:g}") for a in np.geomspace(1e-5, 1e-2, 200)]
+    script = RACE_SCRIPT.format(tests=TESTS, column=column, amplitudes=",".join(map(repr, amplitudes)),
+                                out=str(tmp_path / "A"))
+    first = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                             text=True)
+    assert first.stdout.readline().strip() == "running"                      # holds the lock, writing
+    second = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2 and "running" not in second.stdout
+    table = tmp_path / "A" / "sweep.csv"
+    assert second.stderr.strip().splitlines()[-1] == (
+        f"jaxwave sweep: error: table '{table}' is being written by another process (pid {first.pid} on "
+        f"{socket.gethostname()}; lock file {table}.lock): one process writes a table at a time; wait for it to "
+        "finish, or write to another table")
+    first.send_signal(signal.SIGKILL)
+    first.wait()
+    first.stdout.close()
+    assert (tmp_path / "A" / "sweep.csv.lock").read_text().startswith(f"pid {first.pid} ")   # left behind
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TornRowWarning)                       # if the kill tore a row
+        assert 0 < len(read_table(table)) < 400
+        with pytest.warns(StaleLockWarning, match=f"left by pid {first.pid} "):
+            rows = jw.sweep([column], amplitudes, ["P", "S"], table=table, progress=False, duration=8e-3)
+    assert len(rows) == 400 and len(read_table(table)) == 400 and duplicate_rows(read_table(table)) == []
+
+
+def test_a_real_ctrl_c_keeps_the_finished_rows_says_how_to_resume_and_frees_the_table(tmp_path, fake_pulses,
+                                                                                       no_estimates):
+    from jaxwave.io import save_column
+    column = str(save_column(unmeasured_column(), tmp_path / "c.npz"))
+    amplitudes = [float(f"{a:g}") for a in np.geomspace(1e-5, 1e-2, 100)]
+    script = RACE_SCRIPT.format(tests=TESTS, column=column, amplitudes=",".join(map(repr, amplitudes)),
+                                out=str(tmp_path / "A"))
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    for _ in range(3):
+        assert child.stdout.readline().strip() == "running"
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=60)
+    table = tmp_path / "A" / "sweep.csv"
+    assert child.returncode == 130 and "Traceback" not in err
+    assert err.splitlines()[-1] == (f"jaxwave sweep: interrupted: the pulses finished so far are kept in {table}; "
+                                    "run the same command again to resume")
+    kept = read_table(table)
+    assert 2 <= len(kept) < 200 and not table.with_name("sweep.csv.lock").exists()
+    rows = jw.sweep([column], amplitudes, ["P", "S"], table=table, progress=False, duration=8e-3)
+    assert len(fake_pulses) == 200 - len(kept) and len(rows) == len(read_table(table)) == 200
+
+
+class Killed(BaseException):
+    """A sweep's process dying (SIGKILL: no handler runs in the real thing)."""
+
+
+AMPLITUDES = (1e-5, 0.00001, 2e-5, 3e-5, 3.0e-5, 4e-5)       # repeats as numbers, written two ways
+SWEEPS = st.lists(st.fixed_dictionaries(dict(
+    amplitudes=st.lists(st.sampled_from(AMPLITUDES), min_size=1, max_size=6),
+    kinds=st.lists(st.sampled_from(("P", "S")), min_size=1, max_size=3),
+    duration=st.sampled_from((4e-3, 8e-3)),
+    batch_size=st.integers(1, 3),
+    kill_at=st.one_of(st.none(), st.integers(0, 5)),           # the batch during which it dies
+    torn=st.booleans(),                                         # ... halfway through writing a row
+    stale=st.booleans(),                                        # ... leaving its lock file behind
+    intrude_at=st.one_of(st.none(), st.integers(0, 5)),        # a second sweep starts during this batch
+)), min_size=1, max_size=5)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(sweeps=SWEEPS, cut=st.floats(0.05, 0.95))
+def test_any_interleaving_of_sweeps_and_kills_holds_each_pulse_at_most_once(sweeps, cut, stub, tmp_path_factory,
+                                                                            monkeypatch):
+    table = tmp_path_factory.mktemp("property") / "sweep.csv"
+    sweep_module = importlib.import_module("jaxwave.sweep")
+    for plan in sweeps:
+        batches = []
+
+        def fake(column, kind, amplitudes, **options):
+            batches.append(kind)
+            if plan["intrude_at"] == len(batches) - 1:
+                with pytest.raises(TableLocked):
+                    jw.sweep([stub], AMPLITUDES, ["P", "S"], table=table, progress=False)
+            if plan["kill_at"] == len(batches) - 1:
+                if plan["torn"]:
+                    row = dict(column="P_c=1000", kind=kind, amplitude=amplitudes[0], arrival_times=np.ones(25),
+                               **sweep_module.pulse_settings(stub, dict(duration=options["duration"])))
+                    text = tables.rows_text([row], header=not table.exists() or table.stat().st_size == 0)
+                    with open(table, "a") as f:
+                        f.write(text[:max(1, int(cut * len(text)))])
+                raise Killed
+            return [FakePulse(kind, a) for a in amplitudes]
+        monkeypatch.setattr(sweep_module, "pulses", fake)
+        options = dict(table=table, progress=False, duration=plan["duration"], batch_size=plan["batch_size"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", TornRowWarning)
+            warnings.simplefilter("ignore", StaleLockWarning)
+            try:
+                rows = jw.sweep([stub], plan["amplitudes"], plan["kinds"], **options)
+            except Killed:
+                if plan["stale"]:
+                    table.with_name("sweep.csv.lock").write_text(f"pid {dead_pid()} on elsewhere\n")
+            except ValueError as refused:      # a pulse of the grid is in the table with another duration
+                assert "was made with duration=" in str(refused)
+            else:
+                expected = {(k, float(a)) for k in plan["kinds"] for a in plan["amplitudes"]}
+                assert sorted((r["kind"], r["amplitude"]) for r in rows) == sorted(expected)
+            held = read_table(table) if table.exists() else []
+        assert duplicate_rows(held) == []
+        assert len({(r["kind"], r["amplitude"]) for r in held}) == len(held)
