@@ -6,8 +6,9 @@ records) from the column at rest to the wave speed (m/s) or the per-bin
 arrival times (s), traceable, so ``jax.grad(f)(material)`` is a
 ``Material`` of derivatives and ``jax.jvp`` works too. Arrivals are the soft
 peaks of :mod:`jaxwave.wavespeed` (a compression's: its front crossings,
-interpolated between records); which bins count is decided without
-gradient, as in the forward measurement.
+interpolated between records), their rises, or the leading lobes of the
+bins' mean velocity along the drive (``arrival="momentum"``); which bins
+count is decided without gradient, as in the forward measurement.
 
 For a few parameters, forward mode is the cheaper derivative:
 :func:`forward_gradient` wraps a function of a short parameter vector so
@@ -45,11 +46,11 @@ from .engine.neighbors import start_rows
 from .engine.observers import BinSpec
 from .engine.runs import _particles, bin_options
 from .material import Material
-from .pulse import PulseResult, pulse
+from .pulse import DRIVE_AXIS, PulseResult, pulse
 from .pulse_spec import PulseSpec, pulse_spec
 from .wavespeed import FRONT_LEVEL, arrival_times, received, rise_times, speed_over
 
-ARRIVALS = ("soft", "rise", "rise-fixed")
+ARRIVALS = ("soft", "rise", "rise-fixed", "momentum")
 
 
 def _records_per_chunk(n_records: int) -> int:
@@ -94,11 +95,11 @@ class DifferentiablePulse:
             drives.append((params, release))
         return tuple(drives)
 
-    def energies(self, material: Material, amplitude=None, frequency=None, axis_name=None):
-        """(T, n_bins) kinetic energy per bin (J) and a () bool: the run
-        overflowed its rows or lost a grain (its numbers are not to be used).
-        ``axis_name``: the ``vmap`` axis when batched (the members then
-        rebuild their rows together, as in :func:`jaxwave.run_batch`)."""
+    def bins(self, material: Material, amplitude=None, frequency=None, axis_name=None):
+        """The run's :class:`~jaxwave.engine.observers.Bins`, each (T, n_bins, ...),
+        and a () bool: the run overflowed its rows or lost a grain (its numbers
+        are not to be used). ``axis_name``: the ``vmap`` axis when batched (the
+        members then rebuild their rows together, as in :func:`jaxwave.run_batch`)."""
         dtype = self.engine.dtype
         material = material.astype(dtype)
         cast = (lambda x: None if x is None else jnp.asarray(x, dtype))
@@ -106,13 +107,31 @@ class DifferentiablePulse:
         state, first = self.engine.init(material, p, self.rows, self.body_rows)
         chunk = functools.partial(self.engine.chunk, axis_name=axis_name, remat=True)
         state, recs = scan_chunks(chunk, state, (material, p), self.n_chunks, self.records_per_chunk)
-        ke = jnp.concatenate([(first.bins.tke + first.bins.rke)[None], recs.bins.tke + recs.bins.rke])
-        return ke, run_failed(state)
+        bins = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first.bins, recs.bins)
+        return bins, run_failed(state)
+
+    def energies(self, material: Material, amplitude=None, frequency=None, axis_name=None):
+        """(T, n_bins) kinetic energy per bin (J) and the failure flag of :meth:`bins`."""
+        bins, failed = self.bins(material, amplitude, frequency, axis_name)
+        return bins.tke + bins.rke, failed
+
+    def velocities(self, material: Material, amplitude=None, frequency=None, axis_name=None):
+        """(T, n_bins) m/s: each bin's mean velocity along the drive
+        (:attr:`jaxwave.pulse.PulseResult.bin_velocity`; the bin masses scale
+        with the density), and the failure flag of :meth:`bins`."""
+        bins, failed = self.bins(material, amplitude, frequency, axis_name)
+        with jax.ensure_compile_time_eval():          # the reference's numbers, not traced
+            mass = self.reference.bin_mass / float(self.reference.material.density)
+        mass = jnp.asarray(np.where(mass > 0, mass, np.inf), bins.momentum.dtype) * material.density
+        return bins.momentum[..., DRIVE_AXIS[self.kind]] / mass, failed
 
     def arrival_times(self, material: Material, amplitude=None, frequency=None, axis_name=None):
         """(n_bins,) s, bin 1 first; NaN where not reached or the run failed."""
+        time = jnp.asarray(self.time, self.engine.dtype)
+        if self.arrival == "momentum":
+            velocity, failed = self.velocities(material, amplitude, frequency, axis_name)
+            return jnp.where(failed, jnp.nan, arrival_times(time, None, "momentum", velocity=velocity))
         ke, failed = self.energies(material, amplitude, frequency, axis_name)
-        time = jnp.asarray(self.time, ke.dtype)
         if self.kind == "compression":
             u = self.reference.amplitude if amplitude is None else amplitude
             level = FRONT_LEVEL * 0.5 * jnp.asarray(self.reference.bin_mass, ke.dtype) * material.density \
@@ -140,8 +159,9 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     """The pulse of :func:`jaxwave.pulse` (same arguments) as a traced
     program (``binning`` included; not ``subtract_control``); runs it forward
     once (validating the arguments) to size the rows. ``arrival``: how a
-    pulse's bin arrival is timed, "soft" (the soft peak) or "rise" (the
-    crossing of half the bin's peak energy; :mod:`jaxwave.wavespeed`), the
+    pulse's bin arrival is timed, "soft" (the soft peak), "rise" (the
+    crossing of half the bin's peak energy) or "momentum" (the leading lobe
+    of the bin's mean velocity along the drive; :mod:`jaxwave.wavespeed`), the
     bins that count decided anew at each material as in a forward run; or
     "rise-fixed": rises, over the bins the forward run at the construction
     material reached, so that no bin enters or leaves the measurement as
@@ -158,6 +178,8 @@ def differentiable_pulse(column, kind: str | None = None, amplitude: float | Non
     if not isinstance(column, Column):
         column = load_column(column)
     spec = pulse_spec(spec, kind=kind, amplitude=amplitude, **settings)
+    if arrival == "momentum" and spec.kind == "compression":
+        raise ValueError('arrival="momentum" times a P or S pulse; a compression is timed by its front')
     if fixed_bins is not None and not (len(fixed_bins) > 0 and all(1 <= int(k) <= spec.n_bins for k in fixed_bins)):
         raise ValueError(f"fixed_bins must be bin numbers in 1..{spec.n_bins} (n_bins), got {fixed_bins}")
     reference = pulse(column, spec=spec, material=material, progress=False)

@@ -19,6 +19,13 @@ A constant-velocity compression's arrivals are where each bin's energy
 crosses half its plateau (1/2) M_bin u^2 (M_bin: the bin's grain mass at
 t = 0); see :mod:`jaxwave.wavespeed`.
 
+Weak pulses are timed by their coherent motion (``method="momentum"``):
+each bin's mean velocity along the pulse's axis, its momentum over its mass
+(the pulse's own with ``subtract_control``). The axis is the drive's:
+y (longitudinal) for a P pulse and a compression, x (the shear direction)
+for an S pulse, whose grains move across the direction it travels
+(docs/design.md §5).
+
 Bins count grains by their current centres (``binning="eulerian"``, the
 default: the paper assigns each grain of its dump files "a bin in which its
 center lies", frame by frame) or by their centres at t = 0
@@ -54,6 +61,18 @@ WINDOW = (7, 16)          # bins (from 1) of the measurement window
 SPEED_BINS = (16, 7)      # bins (from 1) of the default wave speed
 TOP_BINS = 6              # the top bins (20-25 of 25: the driven grains and the S drive's near field)
 MIN_BINS = 3              # reached bins below the top bins that speed_below_top needs
+DRIVE_AXIS = {"P": 1, "S": 0, "compression": 1}      # the axis (x 0, y 1) of a kind's motion: "momentum" times it
+
+
+@dataclasses.dataclass(frozen=True)
+class BelowTop:
+    """The bins below the top bins: their arrivals (n_bins - TOP_BINS,) s
+    (NaN where not reached), the reached mask, and the speed fitted over
+    them, m/s (NaN with fewer than ``MIN_BINS``)."""
+
+    arrivals: np.ndarray
+    reached: np.ndarray
+    speed: float
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -65,7 +84,7 @@ class PulseResult:
     ``run``: the engine's RunResult; ``spec``: the pulse's settings (with
     ``spec.subtract_control`` the bins, piston and wall forces are the
     pulse's own, the forces plus their values at t = 0). Methods taking
-    ``method`` default to "front" for a compression and "peak" for a pulse."""
+    ``method`` default to :attr:`method`; the properties use it."""
 
     kind: str
     amplitude: float
@@ -98,11 +117,34 @@ class PulseResult:
         index = bin_index(self.column.position[grains, 1], True, self.bed_height / self.n_bins, self.n_bins)
         return np.bincount(np.asarray(index), mass, self.n_bins)
 
+    @property
+    def method(self) -> str:
+        """How arrivals are timed: the spec's ``method``, else "front" for a
+        compression and "peak" for a pulse."""
+        if self.spec is not None and self.spec.method is not None:
+            return self.spec.method
+        return "front" if self.kind == "compression" else "peak"
+
+    @property
+    def bin_velocity(self) -> np.ndarray:
+        """(T, n_bins) m/s: each bin's mean velocity along the pulse's axis
+        (``DRIVE_AXIS``), its momentum over its grain mass at t = 0 (zero in a
+        bin that held no grain then)."""
+        mass = self.bin_mass
+        momentum = np.asarray(self.bins.momentum[..., DRIVE_AXIS[self.kind]])
+        return momentum / np.where(mass > 0, mass, np.inf)
+
     def arrival_times(self, method: str | None = None, threshold: float = THRESHOLD) -> np.ndarray:
         """(n_bins,) s, bin 1 first; NaN where not reached."""
-        method = method or ("front" if self.kind == "compression" else "peak")
-        level = FRONT_LEVEL * 0.5 * self.bin_mass * self.amplitude**2 if method == "front" else None
-        return np.asarray(arrival_times(self.time, self.bin_kinetic_energy, method, threshold, level=level))
+        return self._arrivals(method or self.method, threshold, self.n_bins)
+
+    def _arrivals(self, method: str, threshold: float, n_bins: int) -> np.ndarray:
+        """(n_bins,) s of the lowest ``n_bins`` bins, measured on those alone."""
+        if method == "momentum":
+            return np.asarray(arrival_times(self.time, None, method, velocity=self.bin_velocity[:, :n_bins]))
+        level = FRONT_LEVEL * 0.5 * self.bin_mass[:n_bins] * self.amplitude**2 if method == "front" else None
+        return np.asarray(arrival_times(self.time, self.bin_kinetic_energy[:, :n_bins], method, threshold,
+                                        level=level))
 
     def wave_speed(self, bins=SPEED_BINS, method: str | None = None) -> float:
         """m/s between two bins (numbered from 1); NaN if either was not reached."""
@@ -116,32 +158,40 @@ class PulseResult:
         return float(speed_fit(self.arrival_times(method), self.bed_height))
 
     @functools.cached_property
-    def _below_top(self):
-        """(arrival times (n_bins - TOP_BINS,) s, reached mask) of the bins below the top bins
-        (computed once: the result is immutable)."""
-        below = self.n_bins - TOP_BINS
-        arrivals = np.asarray(arrival_times(self.time, self.bin_kinetic_energy[:, :below]))
-        return arrivals, np.isfinite(arrivals)
+    def _below_top_by_method(self) -> dict:
+        return {}
+
+    def below_top(self, method: str | None = None) -> BelowTop:
+        """The bins below the top bins as ``method`` times them (computed
+        once per method: the result is immutable)."""
+        method = method or self.method
+        if method not in self._below_top_by_method:
+            below = self.n_bins - TOP_BINS
+            arrivals = self._arrivals(method, THRESHOLD, below)
+            reached = np.isfinite(arrivals)
+            height = self.bed_height * below / self.n_bins
+            speed = float(speed_fit(arrivals, height)) if reached.sum() >= MIN_BINS else float("nan")
+            self._below_top_by_method[method] = BelowTop(arrivals, reached, speed)
+        return self._below_top_by_method[method]
 
     @property
     def speed_below_top(self) -> float:
         """m/s fitted over the bins below the top bins that the pulse reached
-        (NaN if fewer than ``MIN_BINS``): where a pulse arrives, not where it is driven."""
-        arrivals, reached = self._below_top
-        height = self.bed_height * (self.n_bins - TOP_BINS) / self.n_bins
-        return float(speed_fit(arrivals, height)) if reached.sum() >= MIN_BINS else float("nan")
+        (NaN if fewer than ``MIN_BINS``): where a pulse arrives, not where it
+        is driven (:meth:`below_top` for another method)."""
+        return self.below_top().speed
 
     @property
     def bins_below_top(self) -> int:
         """How many bins below the top bins the pulse reached."""
-        return int(self._below_top[1].sum())
+        return int(self.below_top().reached.sum())
 
     @property
     def vy_over_vx(self) -> float:
         """The median over the reached bins below the top bins of peak |v_y| /
         peak |v_x| (Fig. 6's envelopes; > 1: the motion is longitudinal; inf
         where no grain moved sideways, as in an aligned chain)."""
-        reached = self._below_top[1]
+        reached = self.below_top().reached
         envelope = self.bins.vmax[:, :self.n_bins - TOP_BINS].max(0)
         vy, vx = envelope[reached, 1], envelope[reached, 0]
         ratio = np.divide(vy, vx, out=np.full_like(vy, np.inf), where=vx > 0)
@@ -212,7 +262,7 @@ class PulseResult:
 
         return {"kind": self.kind, "amplitude": self.amplitude, "period": self.period,
                 "n_periods": self.n_periods, "binning": self.spec.binning if self.spec else None,
-                "subtract_control": bool(self.spec and self.spec.subtract_control),
+                "subtract_control": bool(self.spec and self.spec.subtract_control), "method": self.method,
                 "confining_pressure": self.confining_pressure,
                 "induced_pressure": number(self.induced_pressure),
                 "induced_pressure_piston": number(self.induced_pressure_piston),

@@ -22,6 +22,7 @@ from .pulse_drive import KINDS, PERIOD, pulse_scene, validate_drive
 
 DURATION, DT, RECORD_EVERY, N_BINS = 4e-3, 1e-6, 4, 25
 BINNING = "eulerian"      # the paper's: see PulseSpec.binning
+PULSE_METHODS = ("peak", "soft", "rise", "momentum")     # arrival methods of a P or S pulse
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +44,10 @@ class PulseSpec:
       subtract_control: measure the pulse's own motion, v - v_control per
         grain, against the same column undriven, run in the same batched
         program (:func:`jaxwave.pulse.pulses`).
+      method: how the result times arrivals (:mod:`jaxwave.wavespeed`):
+        None (the kind's default: "front" for a compression, "peak" for a
+        pulse), or "peak", "soft", "rise" or "momentum" for a P or S pulse
+        (the run is the same whatever the method).
     """
 
     kind: str = "P"
@@ -58,6 +63,7 @@ class PulseSpec:
     skin: float | None = None
     binning: str = BINNING
     subtract_control: bool = False
+    method: str | None = None
 
     def __post_init__(self):
         check_fields(self)
@@ -105,6 +111,8 @@ def check_fields(spec):
     for name in ("shear_depth", "skin"):
         if getattr(spec, name) is not None:
             checks.positive(name, getattr(spec, name), "m")
+    if spec.method is not None:
+        checks.one_of(f"method (of a {spec.kind} pulse)", spec.method, ("front",) if spec.kind == "compression" else PULSE_METHODS)
     validate_drive(spec.kind, float(spec.amplitude), period, dt, spec.n_periods)
     if spec.n_steps == 0:
         raise ValueError(f"duration must hold at least one record (record_every x dt = {record_every * dt:.3g} s), "

@@ -1,4 +1,4 @@
-"""Arrival times and wave speeds from per-bin kinetic energy (paper §3.2).
+"""Arrival times and wave speeds from per-bin kinetic energy (paper §3.2) or momentum.
 
 A bin's arrival time is the time of its largest total kinetic energy
 (``method="peak"``, the paper's), a differentiable soft peak: the mean
@@ -23,6 +23,17 @@ and never peaks. Its arrival (``method="front"``) is the first time the
 bin's energy crosses ``level`` (J, per bin; :class:`jaxwave.pulse.PulseResult`
 uses half the plateau, FRONT_LEVEL x (1/2) M_bin u^2), interpolated linearly
 between records; a bin that never crosses it is not reached.
+
+The coherent motion of a weak pulse (``method="momentum"``) is timed on the
+bin-mean velocity along the pulse's axis, each bin's momentum over its mass
+(what a geophone in the bin reads; :class:`jaxwave.pulse.PulseResult` passes
+the control-subtracted one with ``subtract_control``): a bin's arrival is the
+first local maximum of |v| that is at least ``LOBE_LEVEL`` of the bin's
+largest |v| (its leading lobe), at the vertex of the parabola through that
+record and its two neighbours (within half a record of it, and
+differentiable). A bin is reached when the reached bins are contiguous from
+the top bin down, each arrives later than the bin above, and its arrival
+falls before the last ``TAIL`` of the record.
 """
 
 from __future__ import annotations
@@ -33,12 +44,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-METHODS = ("peak", "soft", "front", "rise")
+METHODS = ("peak", "soft", "front", "rise", "momentum")
 THRESHOLD = 1e-3        # a bin whose peak energy is below this x the largest bin's is not reached
 SHARPNESS = 200.0       # of the soft peak
 JUMP = 3.0              # a delay this many times the mean delay above it ends the incident front
 FRONT_LEVEL = 0.5       # of a step front's kinetic-energy plateau
 RISE_LEVEL = 0.5        # "rise": the first crossing of this fraction of the bin's own peak energy
+LOBE_LEVEL = 0.5        # "momentum": the first local maximum of |v| at or above this fraction of the bin's largest
+TAIL = 0.05             # "momentum": an arrival in this last fraction of the record is not one
 
 
 def received(energy, threshold: float = THRESHOLD):
@@ -58,16 +71,24 @@ def reached(energy, threshold: float = THRESHOLD):
 
 @functools.partial(jax.jit, static_argnames=("method",))
 def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHOLD, sharpness: float = SHARPNESS,
-                  level=None):
+                  level=None, velocity=None):
     """(n_bins,) arrival time of each bin, s (NaN where not reached).
 
-    ``time`` (T,) s; ``energy`` (T, n_bins) total kinetic energy per bin, J;
-    ``level`` (n_bins,) J: the crossing level of ``method="front"``.
+    ``time`` (T,) s; ``energy`` (T, n_bins) total kinetic energy per bin, J
+    (unused, and may be None, for "momentum");
+    ``level`` (n_bins,) J: the crossing level of ``method="front"``;
+    ``velocity`` (T, n_bins) m/s: the bin-mean velocity that ``method="momentum"`` times.
     Jitted (one compiled program per shape and method, on the host as in a trace).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    time, energy = jnp.asarray(time), jnp.asarray(energy)
+    time = jnp.asarray(time)
+    if method == "momentum":
+        if velocity is None:
+            raise ValueError('method="momentum" needs velocity: the bin-mean velocity (T, n_bins), m/s')
+        t = lobe_times(time, jnp.asarray(velocity))
+        return jnp.where(descending_from_top(t), t, jnp.nan)
+    energy = jnp.asarray(energy)
     if method == "front":
         if level is None:
             raise ValueError('method="front" needs the crossing level (J per bin)')
@@ -84,6 +105,38 @@ def arrival_times(time, energy, method: str = "peak", threshold: float = THRESHO
         weight = jnp.exp(sharpness * (energy / jnp.max(energy, 0) - 1.0))
         t = jnp.sum(time[:, None] * weight, 0) / jnp.sum(weight, 0)
     return jnp.where(ok & incident_front(jnp.where(ok, t, jnp.nan)), t, jnp.nan)
+
+
+def lobe_times(time, velocity):
+    """(n_bins,) s: each bin's leading lobe of ``velocity`` (T, n_bins) m/s,
+    the first local maximum of |v| at or above ``LOBE_LEVEL`` of its largest,
+    at the vertex of the parabola through it and its neighbouring records;
+    NaN where there is none or it falls in the last ``TAIL`` of the record."""
+    speed = jnp.abs(velocity)
+    largest = jnp.max(speed, 0)
+    middle = speed[1:-1]
+    lobe = (middle > speed[:-2]) & (middle >= speed[2:]) & (middle >= LOBE_LEVEL * largest) & (largest > 0)
+    i = jnp.argmax(lobe, 0) + 1
+    columns = jnp.arange(speed.shape[1])
+    before, at, after = speed[i - 1, columns], speed[i, columns], speed[i + 1, columns]
+    curvature = before - 2 * at + after                      # < 0 at a local maximum with a lower neighbour
+    shift = 0.5 * (before - after) / jnp.where(curvature < 0, curvature, -1.0)
+    t = time[i] + shift * 0.5 * (time[i + 1] - time[i - 1])
+    early = time[i] < time[0] + (1 - TAIL) * (time[-1] - time[0])
+    return jnp.where(jnp.any(lobe, 0) & early, t, jnp.nan)
+
+
+def descending_from_top(arrivals):
+    """(n_bins,) bool: the bins reached by ``method="momentum"``: arrivals
+    (n_bins,) s contiguous from the top bin down, each later than the one above."""
+    def walk(carry, t):
+        going, previous = carry
+        keep = going & ~jnp.isnan(t) & (t > previous)
+        return (keep, jnp.where(keep, t, previous)), keep
+
+    arrivals = jax.lax.stop_gradient(jnp.asarray(arrivals))
+    _, keep = jax.lax.scan(walk, (jnp.asarray(True), jnp.asarray(-jnp.inf, arrivals.dtype)), arrivals[::-1])
+    return keep[::-1]
 
 
 def rise_times(time, energy):

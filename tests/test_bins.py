@@ -23,7 +23,12 @@ def test_a_grain_crossing_a_bin_edge_is_counted_where_each_convention_says(mater
     expected = np.floor(centre / 0.1).astype(int) if binning == "eulerian" else np.full(len(res.time), 1)
     assert set(expected) == ({1, 2} if binning == "eulerian" else {1})
     np.testing.assert_array_equal(np.argmax(res.bins.tke, 1), expected)
-    np.testing.assert_allclose(res.bins.tke.sum(1), 0.5 * 3200.0 * 4 / 3 * np.pi * 0.01**3 * 100.0**2, rtol=1e-12)
+    mass = 3200.0 * 4 / 3 * np.pi * 0.01**3
+    np.testing.assert_allclose(res.bins.tke.sum(1), 0.5 * mass * 100.0**2, rtol=1e-12)
+    # the bin's momentum: m v along y, in the same bin
+    np.testing.assert_array_equal(np.argmax(res.bins.momentum[..., 1], 1), expected)
+    np.testing.assert_allclose(res.bins.momentum.sum(1), np.outer(np.ones(len(res.time)), [0.0, mass * 100.0, 0.0]),
+                               rtol=1e-12, atol=0)
 
 
 @pytest.fixture(scope="module")
@@ -52,5 +57,8 @@ def test_subtract_control_measures_the_pulse_minus_the_undriven_column(restless)
     expected = np.stack([np.bincount(i, 0.5 * mass * np.sum(v**2, -1), n_bins) for i, v in zip(index, dv)])
     scale = expected.max()
     np.testing.assert_allclose(res.bins.tke, expected, rtol=0, atol=1e-9 * scale)
+    momentum = np.stack([[np.bincount(i, mass * v[:, axis], n_bins) for axis in range(3)] for i, v in zip(index, dv)])
+    np.testing.assert_allclose(res.bins.momentum, momentum.transpose(0, 2, 1), rtol=0,
+                               atol=1e-9 * np.abs(momentum).max())
     control_ke = 0.5 * np.sum(mass * np.sum(runs[1].velocity[:, grains] ** 2, -1), -1)
     assert control_ke.max() > 0.1 * scale            # the column's own motion is not negligible here

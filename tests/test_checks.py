@@ -42,7 +42,7 @@ def test_too_few_bins_for_the_default_speed_bins_say_why(chains, no_runs, tmp_pa
     from jaxwave.pulse import PulseResult
     zeros = np.zeros((3, 5))
     result = PulseResult("P", 1e-5, 42e-6, 1, chains, np.arange(3.0), Bins(zeros, zeros, zeros, zeros, zeros,
-                         np.zeros((3, 5, 3))), np.zeros(3), np.zeros(3), chains.bed_height, chains.material, None)
+                         np.zeros((3, 5, 3)), np.zeros((3, 5, 3))), np.zeros(3), np.zeros(3), chains.bed_height, chains.material, None)
     with pytest.raises(ValueError, match=r"the default bins \(16, 7\) need n_bins >= 16; this pulse has n_bins=5: "
                                          r"pass bins=\(a, b\) with a, b in 1\.\.5"):
         result.wave_speed()

@@ -81,3 +81,58 @@ def test_speed_over_listed_bins_fits_only_those():
     assert abs(float(speed_over(jnp.asarray(t), height, "fit")) - 200.0) > 1.0   # the off bins count
     with pytest.raises(ValueError, match="bins must be two or more different bin numbers in 1..10"):
         speed_over(jnp.asarray(t), height, (3, 3, 4))
+
+
+def lobes(n_records, centre, scale, width=1.5):
+    """A bin's velocity (n_records,): a precursor lobe at 0.3, the leading
+    lobe at 0.8 (negative) and a larger trailing lobe at 1.0, times ``scale``,
+    8 records apart, the leading one centred on record ``centre``."""
+    r = np.arange(n_records)
+    g = lambda c: np.exp(-0.5 * ((r - c) / width) ** 2)      # noqa: E731
+    return scale * (0.3 * g(centre - 8) - 0.8 * g(centre) + 1.0 * g(centre + 8))
+
+
+def test_momentum_arrival_is_the_leading_lobe_of_each_bin_from_the_top_down():
+    # Ten bins; the front descends from bin 10, one bin per 10 records, with
+    # bin 6's lobe between two records (60.5: its parabola's vertex there).
+    # Bin 4's lobe comes before bin 5's: it and every bin below are not reached.
+    dt = 1e-5
+    time = np.arange(200) * dt
+    velocity = np.zeros((200, 10))
+    centres = {9: 20, 8: 30, 7: 40, 6: 50, 5: 60.5, 4: 70}          # bin index: its leading lobe's record
+    for index, centre in centres.items():
+        velocity[:, index] = lobes(200, centre, 10.0 ** -index)     # arrivals do not depend on a bin's scale
+    velocity[:, 3] = lobes(200, 65, 1.0)
+    velocity[:, 2] = lobes(200, 90, 1.0)
+    arrivals = np.asarray(arrival_times(time, None, "momentum", velocity=velocity))
+    expected = np.full(10, np.nan)
+    for index, centre in centres.items():
+        expected[index] = centre * dt
+    np.testing.assert_allclose(arrivals, expected, rtol=0, atol=1e-4 * dt)
+    assert np.isnan(arrivals[:4]).all()
+
+
+def test_momentum_lobes_in_the_last_five_percent_or_below_half_the_largest_do_not_count():
+    dt, n = 1e-5, 200
+    time = np.arange(n) * dt
+    late = lobes(n, 192, 1.0)                 # the leading lobe after 0.95 of the record
+    early = lobes(n, 180, 1.0)
+    quiet = np.zeros(n)                       # nothing moved
+    velocity = np.stack([quiet, late, early], 1)
+    arrivals = np.asarray(arrival_times(time, None, "momentum", velocity=velocity))
+    assert arrivals[2] == pytest.approx(180 * dt, abs=1e-4 * dt)
+    assert np.isnan(arrivals[:2]).all()
+    # a leading lobe below half the trailing one's is skipped: the trailing one arrives
+    r = np.arange(n)
+    weak = 0.4 * np.exp(-0.5 * ((r - 50) / 1.5) ** 2) - np.exp(-0.5 * ((r - 60) / 1.5) ** 2)
+    assert float(arrival_times(time, None, "momentum", velocity=weak[:, None])[0]) == pytest.approx(60 * dt, abs=1e-9)
+
+
+def test_momentum_arrival_is_differentiable_and_needs_the_velocity():
+    dt = 1e-5
+    time = np.arange(100) * dt
+    velocity = np.stack([lobes(100, 40.3, 1.0), lobes(100, 30.7, 1.0)], 1)
+    grad = jax.grad(lambda v: arrival_times(time, None, "momentum", velocity=v)[0])(velocity)
+    assert np.isfinite(np.asarray(grad)).all() and np.abs(np.asarray(grad)).sum() > 0
+    with pytest.raises(ValueError, match='method="momentum" needs velocity'):
+        arrival_times(time, velocity, "momentum")

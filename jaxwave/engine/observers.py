@@ -42,7 +42,8 @@ class Bins:
     J; stress: longitudinal contact stress sigma_yy (virial of the
     grain-grain and grain-piston contacts over the bin volume, compressive
     positive), Pa; all (n_bins,). vmax: (n_bins, 3) largest |v_x|, |v_y|,
-    |v_z|, m/s.
+    |v_z|, m/s. momentum: (n_bins, 3) the bin's grain momentum sum m v along
+    x, y, z, kg m/s (a bin's mean velocity is this over its mass).
     """
 
     tke: jax.Array
@@ -51,6 +52,7 @@ class Bins:
     wppe: jax.Array
     stress: jax.Array
     vmax: jax.Array
+    momentum: jax.Array
 
 
 def bin_index(y, binned, bin_width, n_bins: int):
@@ -71,7 +73,8 @@ def bin_observables(index, n_bins: int, mass, inertia, velocity, angular_velocit
     rke = zeros if angular_velocity is None else total(0.5 * inertia * jnp.sum(angular_velocity**2, -1))
     wppe = zeros if wall_energy is None else total(jnp.pad(wall_energy, (0, len(mass) - len(wall_energy))))
     vmax = jax.ops.segment_max(jnp.abs(velocity), index, num_segments=n_bins + 1)[:n_bins]
-    return Bins(tke, rke, total(pair_energy), wppe, total(virial) / bin_volume, jnp.maximum(vmax, 0.0))
+    return Bins(tke, rke, total(pair_energy), wppe, total(virial) / bin_volume, jnp.maximum(vmax, 0.0),
+                total(mass[:, None] * velocity))
 
 
 BINNINGS = ("eulerian", "lagrangian")
@@ -86,7 +89,7 @@ class BinSpec:
     ``subtract_control``: the bins of a batched run hold each particle's
     motion (velocities) and energies less those of the batch's member 0 (the
     control: the same column undriven); kinetic energies are those of the
-    velocity differences."""
+    velocity differences, momenta the mass times them (the pulse's own)."""
 
     n_bins: int
     height: float
