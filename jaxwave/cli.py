@@ -12,6 +12,9 @@ import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from .pulse_spec import PULSE_METHODS
+from .wavespeed import METHODS
+
 # A value that starts like a number (-1e-3, -.5, -2): never an option name.
 NEGATIVE_NUMBER = re.compile(r"^-\.?\d")
 
@@ -111,7 +114,7 @@ def _pulse(args):
     column = _load(args) if args.ensemble is None else load_ensemble(args.column, args.ensemble or None)
     res = pulse(column, kind=args.kind, amplitude=args.amplitude, period=args.period, duration=args.duration,
                 dt=args.dt, record_every=args.record_every, n_periods=args.n_periods, precision=args.precision,
-                progress=True, binning=args.binning, subtract_control=args.subtract_control)
+                progress=True, binning=args.binning, subtract_control=args.subtract_control, method=args.method)
     summary = dict(column=str(args.column), **res.summary())
     text = json.dumps(summary, indent=2)
     if args.json == "-":
@@ -173,7 +176,7 @@ def _sweep(args):
     columns = _columns_at(args.pressures, args.out) if args.pressures else args.columns.split(",")
     rows = sweep(columns, args.amplitudes, args.kinds, table=table, batch_size=args.batch_size,
                  duration=args.duration, dt=args.dt, precision=args.precision, ensemble=_ensemble_size(args),
-                 binning=args.binning, subtract_control=args.subtract_control)
+                 binning=args.binning, subtract_control=args.subtract_control, method=args.method)
     print(f"{len(rows)} pulses in {table}")
     if args.ensemble is not None:
         from .sweep import ensemble_table, write_ensemble_table
@@ -227,6 +230,9 @@ def _measurement_options(parser):
     parser.add_argument("--subtract-control", action="store_true",
                         help="measure v - v_control per grain against the same column undriven "
                              "(run in the same batched program)")
+    parser.add_argument("--method", choices=METHODS, default=None,
+                        help="how arrivals are timed (default: peak KE; front for a compression); momentum: "
+                             "the leading lobe of each bin's mean velocity along the drive")
     parser.add_argument("--ensemble", type=positive(int), nargs="?", const=0, default=None, metavar="N",
                         help="the same pulses on the column's shipped ensemble of independent packings "
                              "(its first N members; all without N): means and standard errors")
@@ -315,13 +321,16 @@ def _add_study(sub):
                      help="the first N packings of each pressure (default: all shipped)")
     stu.add_argument("--duration", type=positive(float), default=None,
                      help="s, for every pulse (default: per amplitude, jaxwave.study.DURATIONS)")
+    stu.add_argument("--weak-method", choices=PULSE_METHODS, default=None,
+                     help="how the control-subtracted weak pulses are timed (e.g. momentum; default: peak KE)")
     stu.set_defaults(handler=_study)
 
 
 def _study(args):
     from .study import study
     results = study(args.out, pressures=args.pressures, amplitudes=args.amplitudes, kinds=args.kinds,
-                    frictions=args.frictions, ensemble=args.ensemble or True, duration=args.duration)
+                    frictions=args.frictions, ensemble=args.ensemble or True, duration=args.duration,
+                    weak_method=args.weak_method)
     for label, result in results.items():
         print(f"{label}:")
         for i, claim in enumerate(result["claims"], start=1):

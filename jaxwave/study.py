@@ -51,12 +51,14 @@ SPEED = "speed_below_top"
 
 def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), frictions=tuple(FRICTIONS),
           ensemble: bool | int = True, duration: float | None = None, subtracted=SUBTRACTED,
-          progress: bool = True, **pulse_options) -> dict:
+          weak_method: str | None = None, progress: bool = True, **pulse_options) -> dict:
     """Run (or resume) the study into the folder ``out``; returns
     {setting: {"claims", "fits", "rows", "means"}}. ``duration`` (s), if
     given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
-    amplitudes (m) run with ``subtract_control``. Every argument is
-    checked (and ``out`` made writable) before the first pulse runs."""
+    amplitudes (m) run with ``subtract_control`` and are timed by
+    ``weak_method`` (e.g. "momentum"; default: the pulses' ``method``).
+    Every argument is checked (and ``out`` made writable) before the first
+    pulse runs."""
     from .io import seed_name
     out = Path(out)
     unknown = [f for f in frictions if f not in FRICTIONS]
@@ -66,16 +68,19 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
         checks.output_folder(out / label)
         checks.writable_file(out / label / "sweep.csv", "--out")
     columns = [seed_name(p) for p in pressures]
+    if weak_method is not None:
+        from .pulse_spec import PULSE_METHODS
+        checks.one_of("weak_method", weak_method, PULSE_METHODS)
     results, groups = {}, _amplitude_groups(amplitudes, duration, subtracted)
     for label in frictions:
         results[label] = _one_setting(out / label, columns, groups, kinds, FRICTIONS[label], ensemble, progress,
-                                      pulse_options)
+                                      pulse_options, weak_method)
     write_claims_table(out)
     return results
 
 
 def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, ensemble, progress,
-                 pulse_options) -> dict:
+                 pulse_options, weak_method: str | None = None) -> dict:
     """One friction setting of :func:`study`: its sweep, then its report."""
     from .io import load_column
     from .sweep import sweep
@@ -84,8 +89,9 @@ def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, en
     folder.mkdir(parents=True, exist_ok=True)
     rows = []
     for (seconds, subtract), group in groups.items():
+        options = {**pulse_options, "method": weak_method} if subtract and weak_method else pulse_options
         rows += sweep(columns, group, kinds, table=folder / "sweep.csv", ensemble=ensemble, duration=seconds,
-                      subtract_control=subtract, material=material, progress=progress, **pulse_options)
+                      subtract_control=subtract, material=material, progress=progress, **options)
     return {"rows": rows, **report(rows, folder)}
 
 

@@ -39,12 +39,12 @@ RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "w
 # reads as its default (FALLBACK_DEFAULTS).
 FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
 INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
-TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control")
+TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control", "method")
 SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision", "material", "n_bins", "binning",
-            "subtract_control", "friction", "shear_depth", "member")
+            "subtract_control", "method", "friction", "shear_depth", "member")
 COLUMNS = RESULTS + SETTINGS
 TEXT = ("column", "kind") + TEXT_SETTINGS
-FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "member": 0}
+FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "method": "", "member": 0}
 PER_PULSE = ("kind", "amplitude")      # PulseSpec fields the sweep sets itself
 
 
@@ -74,7 +74,8 @@ def pulse_settings(column: Column, options: dict) -> dict:
     defaults = {f.name: f.default for f in dataclasses.fields(PulseSpec)}
     value = {**FALLBACK_DEFAULTS, **defaults, "material": None, **options}
     material = column.material if value["material"] is None else value["material"]
-    value.update(material=material_text(material), friction=float(material.friction))
+    value.update(material=material_text(material), friction=float(material.friction),
+                 method=value["method"] or "")          # "": the kind's default (peak KE; a compression's front)
     return {key: value[key] for key in SETTINGS}
 
 
@@ -219,7 +220,7 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         an int: the first that many); one row per member, which
         :func:`ensemble_table` reduces to means and standard errors.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
-        binning, subtract_control, ...).
+        binning, subtract_control, method, ...).
     """
     columns = [columns] if isinstance(columns, (str, Path, Column)) else list(columns)
     kinds = [kinds] if isinstance(kinds, str) else list(kinds)

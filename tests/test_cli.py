@@ -33,6 +33,9 @@ def test_library_errors_name_the_option(capsys, no_runs, tmp_path):
     assert err.startswith("jaxwave pulse: error: argument --duration: duration must hold at least one record")
     err = error_of(["pulse", "seed-1000Pa", "--period", "1e-6"], capsys)
     assert "argument --period: period must be at least 10 dt" in err
+    err = error_of(["pulse", "seed-1000Pa", "--kind", "compression", "--amplitude", "1", "--method", "momentum"],
+                   capsys)
+    assert "method (of a compression pulse) must be one of ('front',), got 'momentum'" in err
     assert "no column 'nonsense'" in error_of(["info", "nonsense"], capsys)
     table = tmp_path / "targets.csv"
     table.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,1e-3,200\n")

@@ -76,3 +76,18 @@ def test_each_amplitude_runs_its_duration_and_weak_ones_against_a_control(tmp_pa
     monkeypatch.setattr(importlib.import_module("jaxwave.study"), "report", lambda rows, folder: {})
     study(tmp_path, amplitudes=(1e-5, 5e-5, 1e-3, 1e-2), frictions=("frictionless",), progress=False)
     assert calls == [((1e-5, 5e-5), 16e-3, True), ((1e-3,), 10e-3, False), ((1e-2,), 4e-3, False)]
+
+
+def test_weak_method_times_only_the_control_subtracted_amplitudes(tmp_path, monkeypatch, no_runs):
+    import importlib
+    calls = []
+
+    def record(columns, amplitudes, kinds, **options):
+        calls.append((tuple(amplitudes), options["subtract_control"], options.get("method")))
+        return []
+    monkeypatch.setattr(importlib.import_module("jaxwave.sweep"), "sweep", record)
+    monkeypatch.setattr(importlib.import_module("jaxwave.study"), "report", lambda rows, folder: {})
+    study(tmp_path, amplitudes=(1e-5, 1e-3), frictions=("frictionless",), weak_method="momentum", progress=False)
+    assert calls == [((1e-5,), True, "momentum"), ((1e-3,), False, None)]
+    with pytest.raises(ValueError, match=r"weak_method must be one of \('peak', 'soft', 'rise', 'momentum'\)"):
+        study(tmp_path, frictions=("frictionless",), weak_method="front", progress=False)

@@ -97,6 +97,7 @@ def test_resume_refuses_rows_made_with_other_settings(stub, tmp_path, fake_pulse
                              (dict(precision="f32"), "precision"), (dict(n_bins=30), "n_bins"),
                              (dict(shear_depth=0.05), "shear_depth"), (dict(n_periods=2), "n_periods"),
                              (dict(binning="lagrangian"), "binning"), (dict(subtract_control=True), "subtract_control"),
+                             (dict(method="momentum"), "method"),
                              (dict(material=jw.Material(2.1e10, 0.25, 3200.0, friction=0.5)), "material")]:
         with pytest.raises(ValueError, match=f"was made with {setting}="):
             jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3, **options)
