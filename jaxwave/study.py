@@ -53,24 +53,29 @@ SPEED = "speed_below_top"
 
 def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), frictions=tuple(FRICTIONS),
           ensemble: bool | int = True, duration: float | None = None, subtracted=SUBTRACTED,
-          progress: bool = True, **pulse_options) -> dict:
+          weak_method: str | None = None, progress: bool = True, **pulse_options) -> dict:
     """Run (or resume) the study into the folder ``out``; returns
     {setting: {"claims", "fits", "rows", "means"}}. ``duration`` (s), if
     given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
-    amplitudes (m) run with ``subtract_control``. Every argument is
-    checked (and ``out`` made writable) before the first pulse runs."""
+    amplitudes (m) run with ``subtract_control`` and are timed by
+    ``weak_method`` (e.g. "momentum"; default: the pulses' ``method``).
+    Every argument is checked (and ``out`` made writable) before the first
+    pulse runs."""
     from .io import seed_name
     out, frictions = Path(out), list(dict.fromkeys(frictions))
     unknown = [f for f in frictions if f not in FRICTIONS]
     if unknown:
         raise ValueError(f"frictions must be among {', '.join(FRICTIONS)}, got {unknown[0]!r}")
     columns = [seed_name(p) for p in pressures]
+    if weak_method is not None:
+        from .pulse_spec import PULSE_METHODS
+        checks.one_of("weak_method", weak_method, PULSE_METHODS)
     results, groups = {}, _amplitude_groups(amplitudes, duration, subtracted)
     with contextlib.ExitStack() as held:      # every table locked and checked before the first pulse
         opened = {label: held.enter_context(_open_table(out / label)) for label in frictions}
         for label in frictions:
             results[label] = _one_setting(opened[label], columns, groups, kinds, FRICTIONS[label], ensemble,
-                                          progress, pulse_options)
+                                          progress, pulse_options, weak_method)
     write_claims_table(out)
     return results
 
@@ -82,7 +87,7 @@ def _open_table(folder: Path) -> tables.Table:
 
 
 def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: float, ensemble, progress,
-                 pulse_options) -> dict:
+                 pulse_options, weak_method: str | None = None) -> dict:
     """One friction setting of :func:`study` into the open ``table``: its sweep, then its report."""
     from .io import load_column
     from .sweep import sweep
@@ -90,8 +95,9 @@ def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: fl
     material = dataclasses.replace(base, friction=friction)
     rows = []
     for (seconds, subtract), group in groups.items():
+        options = {**pulse_options, "method": weak_method} if subtract and weak_method else pulse_options
         rows += sweep(columns, group, kinds, table=table, ensemble=ensemble, duration=seconds,
-                      subtract_control=subtract, material=material, progress=progress, **pulse_options)
+                      subtract_control=subtract, material=material, progress=progress, **options)
     return {"rows": rows, **report(rows, table.path.parent)}
 
 

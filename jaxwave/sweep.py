@@ -62,7 +62,8 @@ def pulse_settings(column: Column, options: dict) -> dict:
     defaults = {f.name: f.default for f in dataclasses.fields(PulseSpec)}
     value = {**FALLBACK_DEFAULTS, **defaults, "material": None, **options}
     material = column.material if value["material"] is None else value["material"]
-    value.update(material=material_text(material), friction=float(material.friction))
+    value.update(material=material_text(material), friction=float(material.friction),
+                 method=value["method"] or "")          # "": the kind's default (peak KE; a compression's front)
     return {key: value[key] for key in SETTINGS}
 
 
@@ -159,7 +160,7 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         an int: the first that many); one row per member, which
         :func:`ensemble_table` reduces to means and standard errors.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
-        binning, subtract_control, ...).
+        binning, subtract_control, method, ...).
     """
     named, kinds, amplitudes = _grid(columns, kinds, amplitudes, ensemble, batch_size, pulse_options)
     if batch_size is None:

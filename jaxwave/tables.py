@@ -43,13 +43,13 @@ RESULTS = ("column", "confining_pressure", "amplitude", "kind", "wave_speed", "w
 # reads as its default (FALLBACK_DEFAULTS).
 FLOAT_SETTINGS = ("duration", "dt", "period", "shear_depth", "friction")
 INT_SETTINGS = ("n_periods", "record_every", "n_bins", "member")
-TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control")
+TEXT_SETTINGS = ("precision", "material", "binning", "subtract_control", "method")
 SETTINGS = ("duration", "dt", "period", "n_periods", "record_every", "precision", "material", "n_bins", "binning",
-            "subtract_control", "friction", "shear_depth", "member")
+            "subtract_control", "method", "friction", "shear_depth", "member")
 COLUMNS = RESULTS + SETTINGS
 TEXT = ("column", "kind") + TEXT_SETTINGS
 INTEGERS = ("n_particles", "n_steps")
-FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "member": 0}
+FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "method": "", "member": 0}
 IDENTITY = ("column", "member", "kind", "amplitude") + tuple(k for k in SETTINGS if k != "member")
 NAMED = ("column", "kind", "amplitude")     # a table with these columns holds pulses (and so unique rows)
 LOCK_WAIT = 0.5                             # s: how long to wait for a new holder to write its pid
