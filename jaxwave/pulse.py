@@ -341,6 +341,7 @@ def ensemble_pulse(columns, spec: PulseSpec, *, material: Material | None = None
     for column in columns:
         check_pulse_on_column(column, spec, material)
         check_precision(column, spec.precision, material)
+        check_drive_timestep(column, spec, spec.amplitude, material)
     if batched is None:
         batched = jax.default_backend() != "cpu"
     materials = {material_key(column.material if material is None else material) for column in columns}
