@@ -147,10 +147,10 @@ def duplicate_rows(rows: list[dict], keys=IDENTITY) -> list[list[int]]:
     return [numbers for numbers in seen.values() if len(numbers) > 1]
 
 
-def check_unique(path, rows: list[dict], header=None) -> None:
-    """Refuse (``ValueError``) a table whose ``rows`` hold a pulse twice: the
-    message names the rows and the command that repairs it."""
-    keys = identity_keys(header if header is not None else (rows[0] if rows else ()))
+def check_unique(path, rows: list[dict]) -> None:
+    """Refuse (``ValueError``) a table whose ``rows`` (read from ``path``) hold
+    a pulse twice: the message names the rows and the command that repairs it."""
+    keys = identity_keys(rows[0] if rows else ())
     if not keys:
         return
     repeats = duplicate_rows(rows, keys)
