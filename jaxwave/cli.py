@@ -6,6 +6,7 @@ point group (``inverse`` adds ``invert``): each entry point is a function
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import sys
@@ -171,14 +172,43 @@ def _sweep(args):
     output_folder(args.out)
     table = args.out / "sweep.csv"
     columns = _columns_at(args.pressures, args.out) if args.pressures else args.columns.split(",")
-    rows = sweep(columns, args.amplitudes, args.kinds, table=table, batch_size=args.batch_size,
-                 duration=args.duration, dt=args.dt, precision=args.precision, ensemble=_ensemble_size(args),
-                 binning=args.binning, subtract_control=args.subtract_control)
+    with _cluster(args) as client:
+        rows = sweep(columns, args.amplitudes, args.kinds, table=table, batch_size=args.batch_size,
+                     duration=args.duration, dt=args.dt, precision=args.precision, ensemble=_ensemble_size(args),
+                     binning=args.binning, subtract_control=args.subtract_control, client=client)
     print(f"{len(rows)} pulses in {table}")
     if args.ensemble is not None:
         from .sweep import ensemble_table, write_ensemble_table
         write_ensemble_table(args.out / "sweep-ensemble.csv", ensemble_table(rows))
         print(f"ensemble means and standard errors in {args.out / 'sweep-ensemble.csv'}")
+
+
+@contextlib.contextmanager
+def _cluster(args):
+    """The Dask client of ``--scheduler`` or ``--workers`` (None without them)."""
+    if args.scheduler is None and args.workers is None:
+        yield None
+        return
+    try:
+        from .cluster import connect, distributed_module
+        distributed_module()
+    except ModuleNotFoundError as error:
+        raise RuntimeError(str(error)) from None
+    with connect(args.scheduler, args.workers) as client:
+        info = client.scheduler_info()
+        print(f"running on the {len(info['workers'])} worker(s) of the Dask scheduler {info['address']}",
+              file=sys.stderr)
+        yield client
+
+
+def _cluster_options(parser):
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="run every pulse as a task on the Dask cluster of this scheduler (pip install "
+                            "'jaxwave[dask]')")
+    where.add_argument("--workers", type=positive(int), default=None, metavar="N",
+                       help="run every pulse as a task on a local Dask cluster of N worker processes, one "
+                            "thread each")
 
 
 def _ensemble_size(args) -> bool | int:
@@ -299,6 +329,7 @@ def _add_sweep(sub):
                      help="pulses per batched program (default 1 on CPU, where it is faster; 16 on accelerators)")
     swp.add_argument("--out", type=Path, default=Path("jaxwave-sweep"))
     _measurement_options(swp)
+    _cluster_options(swp)
     swp.set_defaults(handler=_sweep)
 
 
@@ -315,13 +346,16 @@ def _add_study(sub):
                      help="the first N packings of each pressure (default: all shipped)")
     stu.add_argument("--duration", type=positive(float), default=None,
                      help="s, for every pulse (default: per amplitude, jaxwave.study.DURATIONS)")
+    _cluster_options(stu)
     stu.set_defaults(handler=_study)
 
 
 def _study(args):
     from .study import study
-    results = study(args.out, pressures=args.pressures, amplitudes=args.amplitudes, kinds=args.kinds,
-                    frictions=args.frictions, ensemble=args.ensemble or True, duration=args.duration)
+    with _cluster(args) as client:
+        results = study(args.out, pressures=args.pressures, amplitudes=args.amplitudes, kinds=args.kinds,
+                        frictions=args.frictions, ensemble=args.ensemble or True, duration=args.duration,
+                        client=client)
     for label, result in results.items():
         print(f"{label}:")
         for i, claim in enumerate(result["claims"], start=1):

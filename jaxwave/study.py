@@ -51,12 +51,14 @@ SPEED = "speed_below_top"
 
 def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), frictions=tuple(FRICTIONS),
           ensemble: bool | int = True, duration: float | None = None, subtracted=SUBTRACTED,
-          progress: bool = True, **pulse_options) -> dict:
+          progress: bool = True, client=None, **pulse_options) -> dict:
     """Run (or resume) the study into the folder ``out``; returns
     {setting: {"claims", "fits", "rows", "means"}}. ``duration`` (s), if
     given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
-    amplitudes (m) run with ``subtract_control``. Every argument is
-    checked (and ``out`` made writable) before the first pulse runs."""
+    amplitudes (m) run with ``subtract_control``; with a
+    ``distributed.Client``, every pulse is a task on its cluster
+    (:func:`jaxwave.sweep`). Every argument is checked (and ``out`` made
+    writable) before the first pulse runs."""
     from .io import seed_name
     out = Path(out)
     unknown = [f for f in frictions if f not in FRICTIONS]
@@ -68,15 +70,16 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
     columns = [seed_name(p) for p in pressures]
     results, groups = {}, _amplitude_groups(amplitudes, duration, subtracted)
     for label in frictions:
-        results[label] = _one_setting(out / label, columns, groups, kinds, FRICTIONS[label], ensemble, progress,
-                                      pulse_options)
+        results[label] = _one_setting(out / label, columns, groups, kinds, FRICTIONS[label], ensemble,
+                                      dict(progress=progress, client=client), pulse_options)
     write_claims_table(out)
     return results
 
 
-def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, ensemble, progress,
+def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, ensemble, running: dict,
                  pulse_options) -> dict:
-    """One friction setting of :func:`study`: its sweep, then its report."""
+    """One friction setting of :func:`study`: its sweep (``running``: its
+    ``progress`` and ``client``), then its report."""
     from .io import load_column
     from .sweep import sweep
     base = load_column(columns[0]).material
@@ -85,7 +88,7 @@ def _one_setting(folder: Path, columns, groups: dict, kinds, friction: float, en
     rows = []
     for (seconds, subtract), group in groups.items():
         rows += sweep(columns, group, kinds, table=folder / "sweep.csv", ensemble=ensemble, duration=seconds,
-                      subtract_control=subtract, material=material, progress=progress, **pulse_options)
+                      subtract_control=subtract, material=material, **running, **pulse_options)
     return {"rows": rows, **report(rows, folder)}
 
 

@@ -5,6 +5,8 @@ Pulses of one kind on one column run as one ``vmap``-batched, device-sharded
 program (:func:`jaxwave.pulse.pulses`), ``batch_size`` at a time. Each
 finished batch is appended to the CSV table (if ``table`` is given) before
 the next starts; rerunning the same call skips the rows already there.
+With a Dask ``client``, each batch is a task on the cluster's workers and
+this process appends its rows as it finishes (:mod:`jaxwave.cluster`).
 
 A row is identified by (column, member, kind, amplitude) and records every
 setting that changes its result (``SETTINGS``). A table row with the same
@@ -20,7 +22,9 @@ import dataclasses
 import io
 import os
 import warnings
+from functools import partial
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -198,7 +202,7 @@ CPU_BATCH, ACCELERATOR_BATCH = 1, 16   # measured: on CPU a batch runs 0.43x as 
 
 
 def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int | None = None,
-          progress: bool = True, ensemble: bool | int = False, **pulse_options) -> list[dict]:
+          progress: bool = True, ensemble: bool | int = False, client=None, **pulse_options) -> list[dict]:
     """Run every (column, member, amplitude, kind) pulse; returns the table rows.
 
     Every argument is checked before the first pulse runs.
@@ -214,10 +218,13 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         ``ValueError`` (module docstring).
       batch_size: pulses per batched program (memory grows with it); default
         1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
-        16 on accelerators.
+        16 on accelerators (with ``client``: the workers').
       ensemble: run each shipped name's ensemble (True: every shipped member;
         an int: the first that many); one row per member, which
         :func:`ensemble_table` reduces to means and standard errors.
+      client: a ``distributed.Client``: each batch is a task on its cluster's
+        workers, and this process writes the rows as tasks finish
+        (:mod:`jaxwave.cluster`); None runs in-process.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, period,
         binning, subtract_control, ...).
     """
@@ -226,6 +233,9 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     amplitudes = [amplitudes] if np.ndim(amplitudes) == 0 else list(amplitudes)
     if batch_size is not None:
         checks.positive_int("batch_size", batch_size)
+    if client is not None:
+        from .cluster import check_client
+        check_client(client)
     allowed = [f.name for f in dataclasses.fields(PulseSpec) if f.name not in PER_PULSE] + ["material"]
     unknown = sorted(set(pulse_options) - set(allowed))
     if unknown:
@@ -234,27 +244,72 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
     for _, _, column in named:
         check_sweep_pulses(column, kinds, amplitudes, pulse_options)
     amplitudes = [float(a) for a in amplitudes]
-    if batch_size is None:
-        batch_size = CPU_BATCH if jax.default_backend() == "cpu" else ACCELERATOR_BATCH
     settings = {(name, k): {**pulse_settings(column, pulse_options), "member": k} for name, k, column in named}
     defaults = {(name, k): {**pulse_settings(column, {}), "member": k} for name, k, column in named}
     requested = {(kind, a) for kind in kinds for a in amplitudes}
     done = _resume(table, settings, defaults, requested) if table is not None else {}
     order = [(name, k, kind, a) for name, k, _ in named for kind in kinds for a in amplitudes]
+    units = _units(named, kinds, amplitudes, settings, done, batch_size or _default_batch(client))
     bar = tqdm(total=len(order), initial=sum(key in done for key in order), unit="pulse", disable=not progress)
+
+    def record(unit, rows):
+        done.update({(unit.name, unit.member, unit.kind, row["amplitude"]): row for row in rows})
+        if table is not None:
+            _append(table, rows)
+    if client is None:
+        for unit, column in units:
+            record(unit, unit_rows(unit, column, pulse_options))
+            bar.update(len(unit.amplitudes))
+    else:
+        from .cluster import run_units
+        run_units(client, units, partial(unit_rows, options=pulse_options), record, bar)
+    bar.close()
+    return [done[key] for key in order]
+
+
+class Unit(NamedTuple):
+    """One unit of work of a sweep: the pulses of ``kind`` at ``amplitudes``
+    (m) on member ``member`` of the column called ``name``, whose rows carry
+    ``settings``."""
+    name: str
+    member: int
+    kind: str
+    amplitudes: tuple
+    settings: dict
+
+    def label(self) -> str:
+        """The pulses, as an error names them."""
+        return (f"{self.name} member {self.member}, {self.kind} pulse at amplitude "
+                f"{', '.join(f'{a:g}' for a in self.amplitudes)}")
+
+
+def unit_rows(unit: Unit, column: Column, options: dict) -> list[dict]:
+    """The table rows of ``unit``'s pulses on ``column`` (``options``: as
+    :func:`sweep`'s ``pulse_options``): one batched program for several."""
+    results = pulses(column, unit.kind, list(unit.amplitudes), batched=len(unit.amplitudes) > 1, **options)
+    return [result_row(unit.name, res, unit.settings) for res in results]
+
+
+def _units(named, kinds, amplitudes, settings: dict, done: dict, batch_size: int) -> list[tuple[Unit, Column]]:
+    """(unit, column) of each batch of ``batch_size`` pulses not ``done``."""
+    units = []
     for name, k, column in named:
         for kind in kinds:
             missing = [a for a in amplitudes if (name, k, kind, a) not in done]
-            for start in range(0, len(missing), batch_size):
-                batch = missing[start:start + batch_size]
-                results = pulses(column, kind, batch, batched=len(batch) > 1, **pulse_options)
-                rows = [result_row(name, res, settings[(name, k)]) for res in results]
-                done.update({(name, k, kind, row["amplitude"]): row for row in rows})
-                if table is not None:
-                    _append(table, rows)
-                bar.update(len(batch))
-    bar.close()
-    return [done[key] for key in order]
+            units += [(Unit(name, k, kind, tuple(missing[start:start + batch_size]), settings[(name, k)]), column)
+                      for start in range(0, len(missing), batch_size)]
+    return units
+
+
+def _default_batch(client) -> int:
+    """The default batch size: ``CPU_BATCH`` when every worker (in-process:
+    this process) computes on CPU, else ``ACCELERATOR_BATCH``."""
+    if client is None:
+        backends = {jax.default_backend()}
+    else:
+        from .cluster import worker_backends
+        backends = worker_backends(client)
+    return CPU_BATCH if backends <= {"cpu"} else ACCELERATOR_BATCH
 
 
 def _resume(table, settings: dict, defaults: dict, requested: set) -> dict:
