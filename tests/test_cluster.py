@@ -163,6 +163,30 @@ def test_the_cli_runs_a_sweep_on_a_scheduler(client, seed_top, in_process, tmp_p
     same_rows(rows, in_process)
 
 
+ONE_THREAD = """
+import hashlib, os, sys, warnings
+os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})      # before jax sizes its thread pool
+import numpy as np, jaxwave as jw
+from jaxwave.pulse import pulses
+warnings.simplefilter("ignore")
+res = pulses(jw.load_column(sys.argv[1]), "P", [float(sys.argv[2])], duration=float(sys.argv[3]))[0]
+print(len(os.sched_getaffinity(0)), hashlib.sha256(np.ascontiguousarray(res.bins.tke).tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 cores to change XLA's thread count")
+def test_a_pulse_on_one_xla_thread_equals_it_on_every_core(seed_top, tmp_path):
+    import hashlib
+    from jaxwave.pulse import pulses
+    column = save_column(seed_top, tmp_path / "top.npz")
+    out = subprocess.run([sys.executable, "-c", ONE_THREAD, str(column), "1e-3", "3e-4"], capture_output=True,
+                         text=True, check=True, env=dict(os.environ, JAXWAVE_CACHE="0"))   # compiled for 1 thread
+    cores, one_thread = out.stdout.split()
+    tke = pulses(seed_top, "P", [1e-3], duration=3e-4)[0].bins.tke
+    assert cores == "1" and one_thread == hashlib.sha256(np.ascontiguousarray(tke).tobytes()).hexdigest()
+
+
 @pytest.mark.slow
 def test_a_study_on_workers_resumes_in_process(client, tmp_path, monkeypatch):
     import importlib
