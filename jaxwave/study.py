@@ -53,14 +53,15 @@ SPEED = "speed_below_top"
 
 def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), frictions=tuple(FRICTIONS),
           ensemble: bool | int = True, duration: float | None = None, subtracted=SUBTRACTED,
-          weak_method: str | None = None, progress: bool = True, **pulse_options) -> dict:
+          weak_method: str | None = None, progress: bool = True, client=None, **pulse_options) -> dict:
     """Run (or resume) the study into the folder ``out``; returns
     {setting: {"claims", "fits", "rows", "means"}}. ``duration`` (s), if
     given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
     amplitudes (m) run with ``subtract_control`` and are timed by
-    ``weak_method`` (e.g. "momentum"; default: the pulses' ``method``).
-    Every argument is checked (and ``out`` made writable) before the first
-    pulse runs."""
+    ``weak_method`` (e.g. "momentum"; default: the pulses' ``method``);
+    with a ``distributed.Client``, every pulse is a task on its cluster
+    (:func:`jaxwave.sweep`). Every argument is checked (and ``out`` made
+    writable) before the first pulse runs."""
     from .io import seed_name
     out, frictions = Path(out), list(dict.fromkeys(frictions))
     unknown = [f for f in frictions if f not in FRICTIONS]
@@ -75,7 +76,7 @@ def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), 
         opened = {label: held.enter_context(_open_table(out / label)) for label in frictions}
         for label in frictions:
             results[label] = _one_setting(opened[label], columns, groups, kinds, FRICTIONS[label], ensemble,
-                                          progress, pulse_options, weak_method)
+                                          dict(progress=progress, client=client), pulse_options, weak_method)
     write_claims_table(out)
     return results
 
@@ -86,9 +87,10 @@ def _open_table(folder: Path) -> tables.Table:
     return tables.open_table(folder / "sweep.csv", "--out")
 
 
-def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: float, ensemble, progress,
+def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: float, ensemble, running: dict,
                  pulse_options, weak_method: str | None = None) -> dict:
-    """One friction setting of :func:`study` into the open ``table``: its sweep, then its report."""
+    """One friction setting of :func:`study` into the open ``table``: its
+    sweep (``running``: its ``progress`` and ``client``), then its report."""
     from .io import load_column
     from .sweep import sweep
     base = load_column(columns[0]).material
@@ -97,7 +99,7 @@ def _one_setting(table: tables.Table, columns, groups: dict, kinds, friction: fl
     for (seconds, subtract), group in groups.items():
         options = {**pulse_options, "method": weak_method} if subtract and weak_method else pulse_options
         rows += sweep(columns, group, kinds, table=table, ensemble=ensemble, duration=seconds,
-                      subtract_control=subtract, material=material, progress=progress, **options)
+                      subtract_control=subtract, material=material, **running, **options)
     return {"rows": rows, **report(rows, table.path.parent)}
 
 
