@@ -35,7 +35,6 @@ packings are taken as independent, which overstates the dof a little), and
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import time
@@ -52,6 +51,7 @@ from jaxwave.engine.runs import BATCH, shard_batch
 from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material
 from jaxwave.pulse_drive import KINDS
+from jaxwave.tables import read_table
 from jaxwave.wavespeed import SPEED_BINS
 
 from .coverage import t_interval
@@ -143,12 +143,12 @@ def read_targets(path, column=None) -> list[Target]:
     """Targets from a CSV with columns ``kind``, ``amplitude`` and
     ``wave_speed`` and/or ``arrival_times`` (space-separated s), optionally
     ``wave_speed_error`` and ``wave_speed_n``, and ``column`` (or the ``column`` argument). A
-    sweep table, or its ensemble table, is a valid file."""
+    sweep table, or its ensemble table, is a valid file (read by
+    :func:`jaxwave.tables.read_table`; a blank cell is no value)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"target file {path} does not exist")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_table(path)
     if not rows:
         raise ValueError(f"target file {path} has no rows (expected a header and one row per condition)")
     header = set(rows[0])
@@ -161,18 +161,23 @@ def read_targets(path, column=None) -> list[Target]:
     targets = []
     for line, row in enumerate(rows, start=2):
         try:
-            speed = row.get("wave_speed") or None
-            times = row.get("arrival_times") or None
-            error = row.get("wave_speed_error") or None
-            count = row.get("wave_speed_n") or None
+            speed, times, error, count = (_given(row.get(key)) for key in
+                                          ("wave_speed", "arrival_times", "wave_speed_error", "wave_speed_n"))
             targets.append(Target(row.get("column") or column, row["kind"], float(row["amplitude"]),
-                                  None if speed is None else float(speed),
-                                  None if times is None else np.array([float(t) for t in times.split()]),
+                                  None if speed is None else float(speed), times,
                                   None if error is None else float(error),
                                   None if error is None or count is None else int(float(count))))
         except (TypeError, ValueError) as error:
             raise ValueError(f"target file {path}, line {line}: {error}") from None
     return targets
+
+
+def _given(cell):
+    """A table cell as read by :func:`jaxwave.tables.read_table`, or None where it is blank
+    (missing, "", NaN or an empty list of arrival times)."""
+    if cell is None or (isinstance(cell, str) and not cell) or (isinstance(cell, float) and math.isnan(cell)):
+        return None
+    return None if isinstance(cell, np.ndarray) and cell.size == 0 else cell
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -95,7 +95,7 @@ def _read(path: Path) -> tuple[list[dict], int]:
     """(rows, the byte length of the table's intact lines)."""
     header, cells, intact = _lines(path)
     columns = {key: [row[i] for row in cells] for i, key in enumerate(header)}
-    typed = {key: _typed(key, values) for key, values in columns.items()}
+    typed = {key: _typed(path, key, values) for key, values in columns.items()}
     return [{key: typed[key][n] for key in header} for n in range(len(cells))], intact
 
 
@@ -119,16 +119,25 @@ def _lines(path: Path) -> tuple[list[str], list[list[str]], int]:
     return header, parsed[1:], intact
 
 
-def _typed(key: str, values: list[str]) -> list:
+def _typed(path: Path, key: str, values: list[str]) -> list:
     """One column's cells as text ("" blank), arrays, ints or floats (NaN blank)."""
     if key == "arrival_times":
-        return [np.array([float(v) for v in cell.split()]) for cell in values]
+        return [_times(path, number, cell) for number, cell in enumerate(values, start=1)]
     numbers = None if key in TEXT else _numbers(values)
     if numbers is None:
         return [cell.strip() for cell in values]
     if key in INTEGERS:
         return [int(v) if np.isfinite(v) and v == int(v) else v for v in numbers]
     return numbers
+
+
+def _times(path: Path, number: int, cell: str) -> np.ndarray:
+    """An ``arrival_times`` cell (row ``number`` of ``path``) as an array (s)."""
+    try:
+        return np.array([float(v) for v in cell.split()])
+    except ValueError:
+        raise ValueError(f"{path}: row {number}: arrival_times {cell!r} is not space-separated numbers "
+                         "(s)") from None
 
 
 def _numbers(values: list[str]) -> list[float] | None:

@@ -11,6 +11,7 @@ from inverse.inversion import Target, invert_material, parameter_name, read_targ
 from jaxwave.cli import main as cli
 from jaxwave.column import chain_column
 from jaxwave.differentiable import arrival_times_fn, wave_speed_fn
+from jaxwave.tables import TornRowWarning
 from inverse.coverage import t_interval
 
 OPTIONS = dict(duration=1.5e-3, n_bins=10)
@@ -98,3 +99,24 @@ def test_bad_parameters_and_targets(tmp_path, column):
         read_targets(tmp_path / "missing.csv")
     with pytest.raises(SystemExit):
         cli(["invert", str(corrupt), "--params", "E"])
+
+
+def test_targets_read_from_a_sweep_table_with_blank_cells_and_a_torn_last_line(tmp_path):
+    table = tmp_path / "ensemble.csv"
+    table.write_text("column,kind,amplitude,wave_speed,wave_speed_error,wave_speed_n,arrival_times\n"
+                     "seed-1000Pa,P,1e-3,210.5,2.5,4,\n"
+                     ",S,0.001,,,,1e-3 2e-3 3e-3\n"
+                     "seed-1000Pa,P,3e-")
+    with pytest.warns(TornRowWarning, match="ensemble.csv: dropped row 3"):
+        first, second = read_targets(table, "seed-100Pa")
+    assert (first.column, first.kind, first.amplitude, first.wave_speed) == ("seed-1000Pa", "P", 1e-3, 210.5)
+    assert (first.wave_speed_error, first.wave_speed_n, first.arrival_times) == (2.5, 4, None)
+    assert (second.column, second.kind, second.amplitude, second.wave_speed) == ("seed-100Pa", "S", 1e-3, None)
+    assert second.wave_speed_error is None and second.wave_speed_n is None
+    np.testing.assert_array_equal(second.arrival_times, [1e-3, 2e-3, 3e-3])
+    table.write_text("column,kind,amplitude,arrival_times\nseed-1000Pa,P,1e-3,1e-3 soon\n")
+    with pytest.raises(ValueError, match=r"ensemble.csv: row 1: arrival_times '1e-3 soon' is not space-separated"):
+        read_targets(table)
+    table.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,,210\n")
+    with pytest.raises(ValueError, match=r"target file .*ensemble.csv, line 2: target amplitude must be > 0, got nan"):
+        read_targets(table)
