@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import tables
 from .column import Column
 from .powerlaw import fit_power_law
 
@@ -76,7 +77,8 @@ def compression_study(columns, speeds=SPEEDS, *, table=None, progress: bool = Tr
     (:func:`run_duration`); returns the sweep table rows, each with
     ``bulk_density`` (kg/m^3) and the momentum-balance estimate
     ``induced_pressure_momentum`` = rho_bulk v_w u (Pa). ``table``: a CSV
-    that an interrupted study resumes (:func:`jaxwave.sweep`)."""
+    that an interrupted study resumes (:func:`jaxwave.sweep`), locked for
+    the whole study (another process writing it is refused at once)."""
     from tqdm.auto import tqdm
 
     from .sweep import named_columns, sweep
@@ -86,11 +88,12 @@ def compression_study(columns, speeds=SPEEDS, *, table=None, progress: bool = Tr
         if not np.isfinite(u) or not u > 0:
             raise ValueError(f"piston speeds must be > 0 m/s, got {u}")
     rows = []
-    with tqdm(total=len(named) * len(speeds), unit="run", disable=not progress) as bar:
+    with tables.writing(table) as handle, tqdm(total=len(named) * len(speeds), unit="run",
+                                               disable=not progress) as bar:
         for original, (name, _, column) in zip(columns, named):
             for u in speeds:
                 duration = run_duration(column, u)
-                for row in sweep([original], [u], ("compression",), table=table,
+                for row in sweep([original], [u], ("compression",), table=handle,
                                  progress=False, duration=duration, **pulse_options):
                     row["bulk_density"] = bulk_density(column)
                     speed = row["wave_speed_fit"]

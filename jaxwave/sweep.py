@@ -18,7 +18,6 @@ warning, and run again.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
 import io
@@ -222,15 +221,9 @@ def _same_column(a: Column, b: Column) -> bool:
             and all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("position", "radius", "group")))
 
 
-@contextlib.contextmanager
 def _writing(table):
-    """The :class:`jaxwave.tables.Table` of ``table`` (a path: opened and
-    locked here, closed on any exit; a Table: as given; None: None)."""
-    if table is None or isinstance(table, tables.Table):
-        yield table
-        return
-    with tables.open_table(table) as handle:
-        yield handle
+    """:func:`jaxwave.tables.writing`: a path locked for the sweep, a Table as given, None as None."""
+    return tables.writing(table)
 
 
 def _announce(named, kinds, amplitudes, done, handle, progress, pulse_options):

@@ -23,6 +23,7 @@ ensemble tables and the tables ``jaxwave fit`` reads.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import fcntl
 import io
@@ -215,6 +216,18 @@ def open_table(path, name: str = "table") -> Table:
     and an older header brought up to ``COLUMNS``. ``name``: the argument
     that gave the path, for messages."""
     return Table(path, name)
+
+
+@contextlib.contextmanager
+def writing(table, name: str = "table"):
+    """The :class:`Table` of ``table`` for a ``with`` block: a path is opened
+    (:func:`open_table`) and locked for the block, closed on any exit; an
+    open Table is used as given (its holder closes it); None gives None."""
+    if table is None or isinstance(table, Table):
+        yield table
+        return
+    with open_table(table, name) as handle:
+        yield handle
 
 
 def append_rows(table: Table, rows: list[dict]) -> None:

@@ -1,10 +1,14 @@
 """Constant-velocity compression (paper Fig. 2): the front-crossing arrival
 rule, the linear chain's sound speed, momentum balance and the Sánchez trend."""
 
+import importlib
+import os
+
 import numpy as np
 import pytest
 
 import jaxwave as jw
+from jaxwave import tables
 from jaxwave.column import chain_sound_speed
 from jaxwave.compression import (bulk_density, compression_study, fit_sanchez_prefactor, run_duration,
                                  sanchez_speed)
@@ -68,6 +72,27 @@ def test_run_duration_and_bad_speeds():
     assert run_duration(column, 10.0) < run_duration(column, 1.0) < run_duration(column, 0.1)
     with pytest.raises(ValueError, match="piston speeds"):
         compression_study(["seed-1000Pa"], [0.0])
+
+
+def test_a_study_holds_its_table_locked_from_first_run_to_last(tmp_path, monkeypatch):
+    table = tmp_path / "compression.csv"
+    runs = []
+
+    def fake_sweep(columns, amplitudes, kinds, *, table, progress, duration, **options):
+        assert isinstance(table, tables.Table) and (not runs or table is runs[0])
+        with pytest.raises(tables.TableLocked, match=f"pid {os.getpid()} on "):
+            tables.open_table(table.path)               # what a second process gets, at once
+        runs.append(table)
+        return [dict(amplitudes=amplitudes, wave_speed_fit=200.0)]
+    monkeypatch.setattr(importlib.import_module("jaxwave.sweep"), "sweep", fake_sweep)
+    rows = compression_study(["seed-1000Pa"], [1.0, 10.0], table=table, progress=False)
+    assert len(runs) == 2 and [r["induced_pressure_momentum"] for r in rows] == pytest.approx(
+        [bulk_density(jw.load_column("seed-1000Pa")) * u * 200.0 for u in (1.0, 10.0)], rel=1e-12)
+    assert not table.with_name("compression.csv.lock").exists()
+    with tables.open_table(table):
+        with pytest.raises(tables.TableLocked):
+            compression_study(["seed-1000Pa"], [1.0], table=table, progress=False)
+    assert len(runs) == 2
 
 
 @pytest.mark.slow
