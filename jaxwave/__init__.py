@@ -16,7 +16,7 @@ from .compile_cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
 
-from .checks import ResolutionWarning  # noqa: E402
+from .checks import CostWarning, ResolutionWarning  # noqa: E402
 from .column import Column  # noqa: E402
 from .engine.contact_law import hertz_energy, hertz_force  # noqa: E402
 from .material import (Material, effective_modulus, effective_radius,  # noqa: E402
@@ -26,7 +26,8 @@ from .pulse import PulseResult, pulse  # noqa: E402
 from .pulse_spec import PulseSpec  # noqa: E402
 from .scene import Kinematic, Scene, Slab  # noqa: E402
 from .io import load_column, load_ensemble, shipped_columns  # noqa: E402
-from .sweep import TornRowWarning, sweep  # noqa: E402
+from .sweep import sweep  # noqa: E402
+from .tables import StaleLockWarning, TableLocked, TornRowWarning  # noqa: E402
 from .engine.runs import RunResult, SimulationError, check_timestep, run  # noqa: E402
 
 __all__ = [
@@ -34,6 +35,6 @@ __all__ = [
     "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run",
     "RunResult", "SimulationError", "check_timestep", "Column", "prepare_column", "PreparationInterrupted",
     "load_column", "load_ensemble", "shipped_columns", "pulse", "PulseResult", "PulseSpec", "sweep", "ResolutionWarning",
-    "TornRowWarning",
+    "CostWarning", "TornRowWarning", "StaleLockWarning", "TableLocked",
 ]
 __version__ = "0.1.0"

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxwave as jw
-from jaxwave import tables
+from jaxwave import checks, tables
 from jaxwave.tables import (IDENTITY, StaleLockWarning, TableLocked, TornRowWarning, duplicate_rows, read_table,
                             repair, row_key)
 
@@ -289,3 +289,11 @@ def test_any_interleaving_of_sweeps_and_kills_holds_each_pulse_at_most_once(swee
             held = read_table(table) if table.exists() else []
         assert duplicate_rows(held) == []
         assert len({(r["kind"], r["amplitude"]) for r in held}) == len(held)
+
+
+def test_the_table_and_cost_warnings_and_the_lock_error_are_exported():
+    exported = {"CostWarning": checks.CostWarning, "TornRowWarning": TornRowWarning,
+                "StaleLockWarning": StaleLockWarning, "TableLocked": TableLocked}
+    assert set(exported) <= set(jw.__all__)
+    assert all(getattr(jw, name) is cls for name, cls in exported.items())
+    assert issubclass(jw.TableLocked, ValueError) and issubclass(jw.CostWarning, UserWarning)
