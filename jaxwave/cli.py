@@ -350,14 +350,13 @@ def _add_study(sub):
 
 
 def _study(args):
+    from .claims import format_claims
     from .study import study
     results = study(args.out, pressures=args.pressures, amplitudes=args.amplitudes, kinds=args.kinds,
                     frictions=args.frictions, ensemble=args.ensemble or True, duration=args.duration,
                     weak_method=args.weak_method)
     for label, result in results.items():
-        print(f"{label}:")
-        for i, claim in enumerate(result["claims"], start=1):
-            print(f"  {i}. {claim['claim']}: {claim['verdict'].upper()}\n     {claim['numbers']}")
+        print(f"{label}:\n{format_claims(result['claims'])}")
     print(f"wrote {args.out}/<setting>/(sweep.csv, ensemble.csv, fits.json, claims.json, figures) and claims.md")
 
 

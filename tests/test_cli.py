@@ -110,3 +110,16 @@ def test_ctrl_c_prints_one_line_of_what_was_kept_and_exits_130(argv, patched, ke
     assert stop.value.code == 130 and "Traceback" not in err, err
     assert err.splitlines()[-1] == f"jaxwave {argv[0]}: interrupted: {kept.format(out=out)}"   # after the progress bar
     assert not list(tmp_path.rglob("*.lock"))                # the tables' locks are released
+
+
+def test_study_prints_each_settings_verdicts(capsys, monkeypatch, tmp_path):
+    import importlib
+    claims = [{"claim": "v grows with P", "verdict": "holds", "numbers": "b = 0.21"},
+              {"claim": "one power law", "verdict": "fails", "numbers": "p = 0.001"}]
+    results = {"frictionless": {"claims": claims}, "frictional": {"claims": claims[:1]}}
+    monkeypatch.setattr(importlib.import_module("jaxwave.study"), "study", lambda out, **options: results)
+    cli(["study", "--out", str(tmp_path)])
+    assert capsys.readouterr().out == (
+        "frictionless:\n  1. v grows with P: HOLDS\n     b = 0.21\n  2. one power law: FAILS\n     p = 0.001\n"
+        "frictional:\n  1. v grows with P: HOLDS\n     b = 0.21\n"
+        f"wrote {tmp_path}/<setting>/(sweep.csv, ensemble.csv, fits.json, claims.json, figures) and claims.md\n")
