@@ -135,7 +135,7 @@ def ensemble_table(rows: list[dict]) -> list[dict]:
     return ensemble_rows(rows, ("column", "kind", "amplitude") + tuple(k for k in SETTINGS if k != "member"))
 
 
-CPU_BATCH, ACCELERATOR_BATCH = 1, 16   # measured: on CPU a batch runs 0.43x as fast as single pulses
+CPU_BATCH, ACCELERATOR_BATCH = 1, 16   # pulses per program: on CPU one by one is faster (docs/performance.md)
 
 
 def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int | None = None,
@@ -157,7 +157,7 @@ def sweep(columns, amplitudes, kinds=("P", "S"), *, table=None, batch_size: int 
         same pulse made with other settings, or a table that holds a pulse
         twice, is a ``ValueError`` (module docstring).
       batch_size: pulses per batched program (memory grows with it); default
-        1 on CPU, where one-by-one runs are faster (examples/bench_sweep.py),
+        1 on CPU, where one-by-one runs are faster (docs/performance.md),
         16 on accelerators (with ``client``: the workers').
       ensemble: run each shipped name's ensemble (True: every shipped member;
         an int: the first that many); one row per member, which
