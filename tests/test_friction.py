@@ -47,3 +47,28 @@ def test_then_rolls_without_slip_at_five_sevenths(launched):
     e = res.kinetic_energy + res.rotational_energy
     assert np.ptp(e[rolling]) / e[rolling].mean() < 1e-3
     assert e[rolling].mean() == pytest.approx(0.5 * m * V0**2 * 5 / 7, rel=2e-3)
+
+
+def test_both_copies_of_a_pair_history_stay_opposite_over_a_long_run():
+    """Each grain keeps its own Mindlin history of a contact in its own row
+    slot; the two copies must stay equal and opposite through sticking,
+    sliding and row rebuilds (a small skin rebuilds the rows often)."""
+    from conftest import top_of_seed
+    column = top_of_seed(0.15)
+    grains = column.group == 0
+    rng = np.random.default_rng(7)
+    position, n = column.position[grains], int(grains.sum())
+    scene = jw.Scene(position, column.radius[grains], velocity=rng.normal(0.0, 1e-3, (n, 3)),
+                     angular_velocity=rng.normal(0.0, 0.3, (n, 3)), lateral_width=column.width,
+                     wall=True, gravity=9.81)
+    mat = jw.Material(2.1e10, 0.25, 3200.0, friction=0.5, damping="viscoelastic", damping_coefficient=3e6)
+    res = jw.run(scene, mat, 1e-6, 3000, record_every=100, skin=4e-6)
+    memory = res.state.contacts
+    idx, history = np.asarray(memory.grains.idx), np.asarray(memory.history)
+    moved = np.asarray(memory.grains.neighbors.reference_position) - position   # no groups: user order
+    assert np.abs(moved).max() > 1e-6                      # the rows were rebuilt during the run
+    pairs = [(i, k, j, list(idx[j]).index(i)) for i in range(n) for k, j in enumerate(idx[i]) if j < n]
+    mine = np.array([history[i, k] for i, k, _, _ in pairs])
+    theirs = np.array([history[j, l] for _, _, j, l in pairs])
+    assert np.sum(np.linalg.norm(mine, axis=1) > 0) > n    # most grains hold some history
+    np.testing.assert_allclose(mine, -theirs, rtol=0, atol=4 * np.finfo(float).eps * np.abs(mine).max())

@@ -75,23 +75,3 @@ def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
     grad_got = jax.grad(lambda a: weights @ f(a, b)[0] + jnp.sum(f(a, b)[1] ** 2))(a)
     grad_want = jax.grad(lambda a: weights @ reference(a, b)[0] + jnp.sum(reference(a, b)[1] ** 2))(a)
     np.testing.assert_allclose(grad_got, grad_want, rtol=1e-12)
-
-
-@pytest.mark.slow
-def test_pair_layout_lists_each_pair_once_and_maps_both_slots_to_it():
-    position, radius, rows = dropped_rows(200, seed=5, skin=0.003)
-    idx, pair_slot, slot_pair = (np.asarray(a) for a in (rows.idx, rows.pair_slot, rows.slot_pair))
-    n, k = idx.shape
-    p = n * k // 2
-    used = pair_slot[pair_slot < n * k]
-    ends = [(s // k, idx.flat[s]) for s in used]
-    want = {(i, j) for i in range(n) for j in idx[i] if i < j < n}
-    assert sorted(ends) == sorted(want) and len(ends) == len(want)   # each pair once, lower id first
-    for i in range(n):
-        for s in range(k):
-            j = idx[i, s]
-            if j == n:
-                assert slot_pair[i, s] == 2 * p
-                continue
-            side, pair = divmod(slot_pair[i, s], p)
-            assert ends[pair] == ((i, j) if side == 0 else (j, i))

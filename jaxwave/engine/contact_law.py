@@ -129,7 +129,7 @@ def mindlin_force(material: Material, overlap, r_eff, m_eff, normal, contact_vel
     sliding = f_len2 > cap * cap
     ratio = jnp.where(sliding, cap / jnp.sqrt(jnp.where(sliding, f_len2, 1.0)), 1.0)
     f_t = vec.scale(ratio, f_t)
-    k_safe = jnp.where(touching, k_t, 1.0)
+    minus_compliance = -1.0 / jnp.where(touching, k_t, 1.0)
     reset = f_t if material.damping is None else vec.add(f_t, vec.scale(eta_t, v_t))
-    xi = vec.where(sliding, tuple(-x / k_safe for x in reset), xi)
+    xi = vec.where(sliding, vec.scale(minus_compliance, reset), xi)
     return vec.where(touching, f_t, 0.0), vec.where(touching, xi, 0.0)

@@ -61,48 +61,21 @@ class GrainRows:
     the pair's own reach R_i + R_j + skin (a polydisperse bed has ~14 such
     partners where the global cutoff holds ~22), so the kernel's rows are
     narrower. idx: (n_grains, K) padded with n_grains. overflow: a row was
-    too narrow at some rebuild since allocation. pair_slot, slot_pair: the
-    rows as a list of pairs, each pair once (see :func:`pair_layout`).
+    too narrow at some rebuild since allocation. The rows are symmetric: j
+    is in i's row exactly when i is in j's.
     """
 
     idx: jax.Array
     neighbors: "jax_md.partition.NeighborList"
     overflow: jax.Array
-    pair_slot: jax.Array
-    slot_pair: jax.Array
 
     @property
     def did_overflow(self):
         return self.overflow | self.neighbors.did_buffer_overflow
 
 
-def pair_layout(idx):
-    """The rows ``idx`` (n, K) as a list of P = n K // 2 pairs, each pair once.
-
-    Returns ``(pair_slot, slot_pair)``. pair_slot (P,): the flat slot
-    ``i K + k`` of each pair (i, j = idx[i, k]) with i < j, in row order;
-    unused pairs hold n K. slot_pair (n, K): for each slot, where its contact
-    is in a pair-side list ``[P values from i's side, P from j's side, 0]``:
-    p for the slot of pair p, P + p for its mirror slot in j's row, 2 P for
-    padding. Symmetric rows hold at most n K / 2 pairs, so P never overflows.
-    """
-    n, k = idx.shape
-    p = n * k // 2
-    row = jnp.arange(n)[:, None]
-    upper = (idx > row) & (idx < n)
-    pair = (jnp.cumsum(upper.reshape(-1)) - 1).reshape(n, k)
-    pair_slot = jnp.full((p,), n * k, jnp.int32).at[jnp.where(upper, pair, p).reshape(-1)].set(
-        jnp.arange(n * k, dtype=jnp.int32), mode="drop")
-    partner = jnp.where(idx < n, idx, 0)
-    mirror = idx[partner] == row[..., None]                  # (n, K, K): i in the partner's row
-    mirror_pair = jnp.take_along_axis(pair[partner], jnp.argmax(mirror, -1)[..., None], -1)[..., 0]
-    lower = (idx < row) & jnp.any(mirror, -1)
-    slot_pair = jnp.where(upper, pair, jnp.where(lower, p + mirror_pair, 2 * p))
-    return pair_slot, slot_pair.astype(jnp.int32)
-
-
 def _rows(idx, neighbors, overflow) -> "GrainRows":
-    return GrainRows(idx, neighbors, overflow, *pair_layout(idx))
+    return GrainRows(idx, neighbors, overflow)
 
 
 def _compact(neighbors, position, radius, skin, displacement, width: int):
