@@ -16,6 +16,9 @@ opening or closing contact gives zeros, not NaN.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
 
 from ..material import Material, effective_modulus, effective_shear_modulus
@@ -88,8 +91,18 @@ def normal_force(material: Material, overlap, r_eff, m_eff, normal_speed):
     return jnp.where(overlap > 0, f - eta * normal_speed, 0.0)
 
 
-def mindlin_force(material: Material, overlap, r_eff, m_eff, normal, contact_velocity,
-                  normal_force_magnitude, history, dt):
+class Contact(NamedTuple):
+    """A batch of contacts seen from i's side (see the module docstring):
+    overlap delta (m), R_eff (m), m_eff (kg; None without damping) and the
+    unit normal n (a component tuple, :mod:`jaxwave.engine.vec`)."""
+
+    overlap: jax.Array
+    r_eff: jax.Array
+    m_eff: jax.Array | None
+    normal: tuple
+
+
+def mindlin_force(material: Material, contact: Contact, contact_velocity, normal_force_magnitude, history, dt):
     """Mindlin tangential force on i (N) and the updated history (m).
 
     LAMMPS ``tangential mindlin``: k_t = 8 G_eff a; the history xi (the
@@ -103,12 +116,13 @@ def mindlin_force(material: Material, overlap, r_eff, m_eff, normal, contact_vel
     ``overlap``: XLA fuses the whole chain into a few loops over the contacts.
 
     Args:
-      normal: unit vector from the partner to i.
+      contact: the :class:`Contact`, its normal from the partner to i.
       contact_velocity: velocity of i's surface relative to the partner's at
         the contact point, m/s.
       normal_force_magnitude: the signed normal force of ``normal_force``.
       history: xi from the previous step.
     """
+    overlap, r_eff, m_eff, normal = contact
     touching = overlap > 0
     v_t = vec.sub(contact_velocity, vec.scale(vec.dot(contact_velocity, normal), normal))
     old_len2 = vec.dot(history, history)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from ..material import Material, effective_modulus
 from . import vec
-from .contact_law import hertz_energy, mindlin_force, normal_force
+from .contact_law import Contact, hertz_energy, mindlin_force, normal_force
 from .layout import Layout, Particles, Terms, member_inverse_mass
 from .space import column_space, minimum_image
 
@@ -127,7 +127,8 @@ def _pair_terms(material, kernel: KernelShape, pairs: Pairs, history, with_energ
     force = vec.scale(f_n * inv_dist, dr)
     moment = new_history = None
     if kernel.terms.frictional:
-        f_t, new_history = _tangential(material, kernel.dt, pairs, normal, overlap, r_eff, f_n, history)
+        f_t, new_history = _tangential(material, kernel.dt, pairs, Contact(overlap, r_eff, pairs.m_eff, normal),
+                                       f_n, history)
         force = vec.add(force, f_t)
         moment = vec.scale(-1.0, vec.cross(normal, f_t))
     energy = hertz_energy(overlap, r_eff, effective_modulus(material)) if with_energy else None
@@ -135,11 +136,11 @@ def _pair_terms(material, kernel: KernelShape, pairs: Pairs, history, with_energ
     return force, moment, new_history, energy, strain, overlap
 
 
-def _tangential(material, dt, pairs: Pairs, normal, overlap, r_eff, f_n, history):
+def _tangential(material, dt, pairs: Pairs, contact: Contact, f_n, history):
     """Mindlin force on i and new history of ``pairs`` (component tuples)."""
     spin = vec.add(pairs.spin_i, pairs.spin_j)
-    contact_velocity = vec.sub(pairs.v_rel, vec.cross(spin, normal))
-    return mindlin_force(material, overlap, r_eff, pairs.m_eff, normal, contact_velocity, f_n, history, dt)
+    contact_velocity = vec.sub(pairs.v_rel, vec.cross(spin, contact.normal))
+    return mindlin_force(material, contact, contact_velocity, f_n, history, dt)
 
 
 def _lever(radius, overlap):
@@ -186,7 +187,8 @@ def _grain_rows(material, kernel: KernelShape, grains: Grains, j, history, with_
     sums, xi = f, None
     if kernel.terms.frictional:
         normal = vec.scale(inv_dist, dr)
-        f_t, xi = _tangential(material, kernel.dt, pairs, normal, overlap, r_eff, f_n, vec.of(history))
+        f_t, xi = _tangential(material, kernel.dt, pairs, Contact(overlap, r_eff, pairs.m_eff, normal), f_n,
+                              vec.of(history))
         f = vec.add(f, f_t)
         lever = _lever(pairs.r_i, overlap)
         sums = f + vec.scale(-lever, vec.cross(normal, f_t))
@@ -224,7 +226,7 @@ def _wall_contacts(material, kernel: KernelShape, grains: Grains, wall_history, 
         normal = (jnp.zeros_like(y), jnp.ones_like(y), jnp.zeros_like(y))
         spin = vec.of(grains.spin[:n])
         contact_velocity = vec.sub(vec.of(velocity), vec.cross(spin, normal))
-        f_t, wall_history = mindlin_force(material, overlap, radius, mass, normal, contact_velocity,
+        f_t, wall_history = mindlin_force(material, Contact(overlap, radius, mass, normal), contact_velocity,
                                           f_n, vec.of(wall_history), kernel.dt)
         force = force + vec.stacked(f_t)
         torque = -jnp.where(overlap > 0, radius, 0.0)[:, None] * vec.stacked(vec.cross(normal, f_t))

@@ -4,7 +4,7 @@ The frictionless force kernel does its vector algebra on components. XLA's
 CPU backend then sees only elementwise work on (rows, slots) arrays and
 fuses a contact evaluation with its gathers and its row sums into one loop;
 with (..., 3) arrays it materialises the gathered rows and each reduction
-over the axis of 3 (see ``jaxwave.engine.forces._grain_rows``; docs/performance.md has the
+over the axis of 3 (``jaxwave.engine.forces._grain_rows``; docs/performance.md has the
 measured gain).
 """
 
