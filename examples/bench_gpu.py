@@ -4,7 +4,7 @@ projected time of the paper's full grid.
 Prints particle-steps/s (f64, 1 mm P pulse on seed-1000Pa, per-bin records
 every 4 steps) for:
 - one pulse (the ``jaxwave.pulse`` driver);
-- a batched ensemble of 64 pulses (64 amplitudes, ``jaxwave.pulses``, one
+- a batched ensemble of 64 pulses (64 amplitudes, ``jaxwave.pulse.pulses``, one
   ``vmap``-batched program);
 and, from the batched throughput, the projected time of the paper's grid:
 8 amplitudes x 4 confining pressures (the shipped seed columns) x P and S,

@@ -28,11 +28,11 @@ from .scene import Kinematic, Scene, Slab  # noqa: E402
 from .io import load_column, load_ensemble, shipped_columns  # noqa: E402
 from .sweep import sweep  # noqa: E402
 from .tables import StaleLockWarning, TableLocked, TornRowWarning  # noqa: E402
-from .engine.runs import RunResult, SimulationError, check_timestep, run  # noqa: E402
+from .engine.runs import RunResult, SimulationError, check_timestep, run, run_batch  # noqa: E402
 
 __all__ = [
     "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",
-    "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run",
+    "effective_radius", "hertz_energy", "hertz_force", "Scene", "Kinematic", "Slab", "run", "run_batch",
     "RunResult", "SimulationError", "check_timestep", "Column", "prepare_column", "PreparationInterrupted",
     "load_column", "load_ensemble", "shipped_columns", "pulse", "PulseResult", "PulseSpec", "sweep", "ResolutionWarning",
     "CostWarning", "TornRowWarning", "StaleLockWarning", "TableLocked",
