@@ -115,33 +115,37 @@ class DifferentiablePulse:
         bins, failed = self.bins(material, amplitude, frequency, axis_name)
         return bins.tke + bins.rke, failed
 
-    def velocities(self, material: Material, amplitude=None, frequency=None, axis_name=None):
-        """(T, n_bins) m/s: each bin's mean velocity along the drive
-        (:attr:`jaxwave.pulse.PulseResult.bin_velocity`; the bin masses scale
-        with the density), and the failure flag of :meth:`bins`."""
-        bins, failed = self.bins(material, amplitude, frequency, axis_name)
+    def velocity_of(self, bins, material: Material):
+        """(T, n_bins) m/s of a run's ``bins``: each bin's mean velocity along
+        the drive (:attr:`jaxwave.pulse.PulseResult.bin_velocity`; the bin
+        masses scale with the density)."""
         with jax.ensure_compile_time_eval():          # the reference's numbers, not traced
             mass = self.reference.bin_mass / float(self.reference.material.density)
         mass = jnp.asarray(np.where(mass > 0, mass, np.inf), bins.momentum.dtype) * material.density
-        return bins.momentum[..., DRIVE_AXIS[self.kind]] / mass, failed
+        return bins.momentum[..., DRIVE_AXIS[self.kind]] / mass
 
     def arrival_times(self, material: Material, amplitude=None, frequency=None, axis_name=None):
         """(n_bins,) s, bin 1 first; NaN where not reached or the run failed."""
+        bins, failed = self.bins(material, amplitude, frequency, axis_name)
+        return jnp.where(failed, jnp.nan, self.arrivals_of(bins, material, amplitude))
+
+    def arrivals_of(self, bins, material: Material, amplitude=None):
+        """(n_bins,) s: the arrivals in a run's ``bins`` (of :meth:`bins`, at
+        ``material`` and ``amplitude``), timed by the program's ``arrival``."""
         time = jnp.asarray(self.time, self.engine.dtype)
         if self.arrival == "momentum":
-            velocity, failed = self.velocities(material, amplitude, frequency, axis_name)
-            return jnp.where(failed, jnp.nan, arrival_times(time, None, "momentum", velocity=velocity))
-        ke, failed = self.energies(material, amplitude, frequency, axis_name)
+            return arrival_times(time, None, "momentum", velocity=self.velocity_of(bins, material))
+        ke = bins.tke + bins.rke
         if self.kind == "compression":
             u = self.reference.amplitude if amplitude is None else amplitude
-            level = FRONT_LEVEL * 0.5 * jnp.asarray(self.reference.bin_mass, ke.dtype) * material.density \
+            with jax.ensure_compile_time_eval():          # the reference's numbers, not traced
+                mass = self.reference.bin_mass
+            level = FRONT_LEVEL * 0.5 * jnp.asarray(mass, ke.dtype) * material.density \
                 / self.reference.material.density * u**2
-            t = arrival_times(time, ke, "front", level=level)
-        elif self.arrival == "rise-fixed":
-            t = jnp.where(jnp.asarray(self.reference_reached), rise_times(time, ke), jnp.nan)
-        else:
-            t = arrival_times(time, ke, self.arrival)
-        return jnp.where(failed, jnp.nan, t)
+            return arrival_times(time, ke, "front", level=level)
+        if self.arrival == "rise-fixed":
+            return jnp.where(jnp.asarray(self.reference_reached), rise_times(time, ke), jnp.nan)
+        return arrival_times(time, ke, self.arrival)
 
     def wave_speed(self, material: Material, amplitude=None, frequency=None, bins=(16, 7), axis_name=None):
         """m/s over ``bins`` (:func:`jaxwave.wavespeed.speed_over`: two bin
