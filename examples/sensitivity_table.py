@@ -31,6 +31,7 @@ def main():
     parser.add_argument("--duration", type=float, default=1.5e-3, help="s")
     parser.add_argument("--n-bins", type=int, default=10)
     parser.add_argument("--friction", type=float, default=0.5)
+    parser.add_argument("--top", type=float, default=0.3, help="m: the top section of speed_top")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
     args = parser.parse_args()
     columns = jw.load_ensemble(args.column, args.members)
@@ -38,8 +39,8 @@ def main():
         columns = [top_of(c, args.depth) for c in columns]
     material = dataclasses.replace(columns[0].material, friction=args.friction)
     options = dict(duration=args.duration, n_bins=args.n_bins)
-    derivatives = sensitivity(columns[0], args.kind, args.amplitude, material=material, **options)
-    spreads = spread(columns, args.kind, args.amplitude, material=material, **options)
+    derivatives = sensitivity(columns[0], args.kind, args.amplitude, material=material, top=args.top, **options)
+    spreads = spread(columns, args.kind, args.amplitude, material=material, top=args.top, **options)
     where = f"top {args.depth:g} m of " if args.depth is not None else ""
     label = f"{args.kind} {args.amplitude * 1e3:g} mm, {where}{args.column}"
     table = sensitivity_markdown(sensitivity_rows(label, derivatives, spreads))
