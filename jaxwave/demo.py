@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import tables
 from .column import LL_CHONDRITE
 from .engine.runs import run
 from .material import Material, hertz_collision_time
@@ -122,9 +123,6 @@ PULSE_FIELDS = ("column", "confining_pressure", "kind", "amplitude", "speed_belo
 
 
 def write_rows(path: Path, rows):
-    """The demo's pulse table: the speeds measured below the top bins beside the all-bin fit."""
-    import csv
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(PULSE_FIELDS)
-        writer.writerows([[r[k] for k in PULSE_FIELDS] for r in rows])
+    """The demo's pulse table: the speeds measured below the top bins beside
+    the all-bin fit (:func:`jaxwave.tables.write_rows`)."""
+    tables.write_rows(path, rows, PULSE_FIELDS)

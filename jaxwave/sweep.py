@@ -20,9 +20,7 @@ warning, and run again.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import sys
 from functools import partial
 from pathlib import Path
@@ -38,7 +36,8 @@ from .ensemble import ensemble_rows
 from .pulse import check_drive_timestep, check_pulse_on_column, pulses
 from .pulse_spec import PulseSpec, pulse_spec
 from .tables import (COLUMNS, FALLBACK_DEFAULTS, FLOAT_SETTINGS, INT_SETTINGS, RESULTS, SETTINGS,  # noqa: F401
-                     TEXT, TEXT_SETTINGS, TornRowWarning, read_table, setting_text, write_table)
+                     TEXT, TEXT_SETTINGS, TornRowWarning, read_table, setting_text, write_ensemble_table,
+                     write_table)
 
 PER_PULSE = ("kind", "amplitude")      # PulseSpec fields the sweep sets itself
 
@@ -317,13 +316,3 @@ def _resume(table: tables.Table, settings: dict, defaults: dict, requested: set)
                 + ": a table resumes only rows of the same settings; write to another table or remove that row")
         done[(row["column"], member, row["kind"], row["amplitude"])] = row
     return done
-
-
-def write_ensemble_table(path, rows: list[dict]):
-    """Write :func:`ensemble_table` rows as a CSV table (replacing ``path``)."""
-    path = Path(path)
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["column"])
-    writer.writeheader()
-    writer.writerows([{k: tables.cell(v) for k, v in row.items()} for row in rows])
-    path.write_text(text.getvalue())

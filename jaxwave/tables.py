@@ -241,17 +241,33 @@ def append_rows(table: Table, rows: list[dict]) -> None:
         first = again[0] if again else rows[0]
         raise ValueError(f"{table.path}: already holds the pulse {first['column']}, {first['kind']}, amplitude "
                          f"{first['amplitude']:g} with these settings; a table holds each pulse once")
-    _write(table.path, rows, "a")
+    _append(table.path, rows)
     table.rows += rows
     table._keys.update(keys)
 
 
 def write_table(path, rows: list[dict]) -> None:
     """Write sweep rows as a new CSV table (replacing ``path`` in one step)."""
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    _write(partial, rows, "w")
-    os.replace(partial, path)
+    _replace(Path(path), rows_text(rows, header=True))
+
+
+def write_rows(path, rows: list[dict], fields=None) -> None:
+    """Write ``rows`` (dicts) as a CSV table of the columns ``fields``
+    (default: the first row's keys; a cell a row lacks is blank), each cell as
+    :func:`cell` gives it, replacing ``path`` in one step."""
+    fields = list(fields if fields is not None else rows[0] if rows else ["column"])
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows([{k: cell(row.get(k)) for k in fields} for row in rows])
+    _replace(Path(path), text.getvalue())
+
+
+def write_ensemble_table(path, rows: list[dict]) -> None:
+    """Write ensemble rows (:func:`jaxwave.sweep.ensemble_table`: one per
+    pulse, the members' means and standard errors) as a CSV table, replacing
+    ``path`` in one step."""
+    write_rows(path, rows)
 
 
 def rows_text(rows: list[dict], header: bool) -> str:
@@ -267,10 +283,23 @@ def rows_text(rows: list[dict], header: bool) -> str:
     return text.getvalue()
 
 
-def _write(path: Path, rows: list[dict], mode: str) -> None:
-    new = mode == "w" or not path.exists() or path.stat().st_size == 0
+def _append(path: Path, rows: list[dict]) -> None:
+    """Append ``rows`` (after the header, to a new or empty file) in one write, flushed to disk."""
+    new = not path.exists() or path.stat().st_size == 0
+    _flushed(path, rows_text(rows, header=new), "a")
+
+
+def _replace(path: Path, text: str) -> None:
+    """Write ``text`` as the file ``path`` in one step: to ``PATH.partial``
+    beside it, flushed to disk, then renamed over ``path``."""
+    partial = path.with_name(path.name + ".partial")
+    _flushed(partial, text, "w")
+    os.replace(partial, path)
+
+
+def _flushed(path: Path, text: str, mode: str) -> None:
     with open(path, mode, newline="") as f:
-        f.write(rows_text(rows, header=new))
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
 
@@ -360,9 +389,7 @@ def repair(path) -> list[list[int]]:
         dropped = {n for numbers in repeats for n in numbers[1:]}
         if repeats or intact < path.stat().st_size:
             lines = path.read_bytes()[:intact].decode().splitlines(keepends=True)
-            partial = path.with_name(path.name + ".partial")
-            partial.write_text("".join(line for n, line in enumerate(lines) if n not in dropped))
-            os.replace(partial, path)
+            _replace(path, "".join(line for n, line in enumerate(lines) if n not in dropped))
         return repeats
     finally:
         lock_path.unlink(missing_ok=True)

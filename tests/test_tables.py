@@ -63,6 +63,38 @@ def test_one_reader_reads_blanks_text_and_numbers_alike(tmp_path):
         read_table(path)
 
 
+def test_ensemble_and_demo_tables_have_one_writer_that_replaces_the_file_in_one_step(tmp_path, monkeypatch):
+    from jaxwave import demo
+    from jaxwave.sweep import write_ensemble_table
+    assert write_ensemble_table is tables.write_ensemble_table
+    path = tmp_path / "ensemble.csv"
+    means = [dict(column="seed-1000Pa", kind="P", amplitude=1e-3, subtract_control=False, n_members=3,
+                  wave_speed=250.5, wave_speed_error=float("nan")),
+             dict(column="seed-1000Pa", kind="S", amplitude=1e-3, subtract_control=False, n_members=3,
+                  wave_speed=None, wave_speed_error=2.0)]
+    tables.write_ensemble_table(path, means)
+    rows = read_table(path)
+    assert list(rows[0]) == list(means[0])                                   # the first row's keys, in order
+    assert [r["kind"] for r in rows] == ["P", "S"] and rows[0]["subtract_control"] == "False"
+    assert rows[0]["wave_speed"] == 250.5 and np.isnan(rows[0]["wave_speed_error"])
+    assert np.isnan(rows[1]["wave_speed"]) and rows[1]["wave_speed_error"] == 2.0
+
+    def killed(fd):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(tables.os, "fsync", killed)                         # killed before the new text is on disk
+    with pytest.raises(KeyboardInterrupt):
+        tables.write_ensemble_table(path, means[:1])
+    monkeypatch.undo()
+    assert len(read_table(path)) == 2                                        # the table it replaces is intact
+
+    pulses = tmp_path / "pulses.csv"
+    demo.write_rows(pulses, [{k: 1.0 for k in demo.PULSE_FIELDS} | {"column": "seed-100Pa", "kind": "S",
+                                                                     "wave_speed": 3.0}])
+    (row,) = read_table(pulses)
+    assert tuple(row) == demo.PULSE_FIELDS and row["kind"] == "S" and row["speed_below_top"] == 1.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ensemble.csv", "ensemble.csv.partial", "pulses.csv"]
+
+
 def test_a_row_is_keyed_by_numbers_and_every_setting():
     row = dict(column="c", member=0.0, kind="P", amplitude=0.001, duration=8e-3, dt=1e-6, n_bins=25.0)
     assert row_key(row) == row_key(dict(row, amplitude=1e-3, member=0, n_bins=25, duration=0.008))
