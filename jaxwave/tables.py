@@ -13,12 +13,19 @@ ensemble tables and the tables ``jaxwave fit`` reads.
   most once: :func:`check_unique` refuses one that does not, naming the
   rows, and :func:`repair` (``jaxwave repair TABLE``) keeps the first of
   each.
-* Writing (:func:`open_table`, :func:`append_rows`): one writer at a time. A
-  writer holds an exclusive lock on ``TABLE.lock`` beside the table (its pid
-  and host written in it) for as long as it writes; the operating system
-  releases it on any exit, so a lock file left by a killed writer is taken
-  over. A second writer is refused at once with a :class:`TableLocked`
-  naming the holder. Each append is one write, flushed to disk.
+* Writing sweep tables (:func:`open_table`, :func:`append_rows`, or
+  :func:`writing` for a ``with`` block that takes a path or an open
+  :class:`Table`): one writer at a time. A writer holds an exclusive lock on
+  ``TABLE.lock`` beside the table (its pid and host written in it) for as
+  long as it writes; the operating system releases it on any exit, so a lock
+  file left by a killed writer is taken over. A second writer is refused at
+  once with a :class:`TableLocked` naming the holder. Each append is one
+  write, flushed to disk.
+* Writing whole tables (:func:`write_table` for sweep rows,
+  :func:`write_ensemble_table` for ensemble means and standard errors,
+  :func:`write_rows` for chosen columns): the table is written beside the
+  file (``TABLE.partial``), flushed, and replaces it in one step, so a
+  reader sees the old table or the new one, never part of one.
 """
 
 from __future__ import annotations
