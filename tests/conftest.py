@@ -29,6 +29,29 @@ def top_of_seed(depth=0.25):
     return top_of(jw.load_column("seed-1000Pa"), depth)
 
 
+def assert_e_over_rho_scaling_and_difference(f, material, h=1e-5, rel=1e-4):
+    """``f(material)``'s forward-mode derivative in (ln E, ln rho): positive in
+    ln E, opposite in ln rho (only E / rho sets a speed) and equal to a central
+    difference of step ``h`` to ``rel``."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxwave.differentiable import forward_gradient
+
+    def of_logs(z):
+        return f(dataclasses.replace(material, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))
+
+    z = jnp.log(jnp.asarray([material.youngs_modulus, material.density]))
+    grad = np.asarray(jax.jit(jax.grad(forward_gradient(of_logs)))(z))
+    assert grad[0] > 0
+    assert grad[0] == pytest.approx(-grad[1], rel=1e-9)
+    forward = jax.jit(of_logs)
+    difference = float(forward(z + jnp.asarray([h, 0.0])) - forward(z - jnp.asarray([h, 0.0]))) / (2 * h)
+    assert grad[0] == pytest.approx(difference, rel=rel)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def fresh_compilations():
     """Each test module compiles afresh: one session compiles too many programs

@@ -13,6 +13,7 @@ from jaxwave.column import chain_column
 from jaxwave.differentiable import arrival_times_fn, differentiable_pulse, forward_gradient, wave_speed_fn
 from jaxwave.engine.build import allocate_neighbors
 from jaxwave.wavespeed import rise_times
+from conftest import assert_e_over_rho_scaling_and_difference
 
 FIELDS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient")
 OPTIONS = dict(duration=6e-4, n_bins=10, bins=(9, 6))
@@ -80,17 +81,7 @@ def test_forward_gradient_of_a_pulse_follows_the_scaling_law_and_finite_differen
     f = wave_speed_fn(column, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
     m = column.material
 
-    def of_logs(z):
-        return f(dataclasses.replace(m, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))
-
-    z = jnp.log(jnp.asarray([m.youngs_modulus, m.density]))
-    grad = np.asarray(jax.jit(jax.grad(forward_gradient(of_logs)))(z))
-    assert grad[0] > 0
-    assert grad[0] == pytest.approx(-grad[1], rel=1e-9)
-    forward, h = jax.jit(of_logs), 1e-5
-    difference = float(forward(z + jnp.asarray([h, 0.0])) - forward(z - jnp.asarray([h, 0.0]))) / (2 * h)
-    assert grad[0] == pytest.approx(difference, rel=1e-4)
-
+    assert_e_over_rho_scaling_and_difference(f, m)
 
 def test_fixed_bins_time_exactly_the_listed_bins_from_any_construction_material():
     # "rise-fixed" over listed bins: a program built at 0.8 E gives, at E, the

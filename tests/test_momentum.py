@@ -5,17 +5,17 @@ drive axis, and the traced (differentiable) arrival."""
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column, chain_sound_speed
-from jaxwave.differentiable import differentiable_pulse, forward_gradient, wave_speed_fn
+from jaxwave.differentiable import differentiable_pulse, wave_speed_fn
 from jaxwave.engine.observers import Bins
 from jaxwave.material import effective_modulus
 from jaxwave.pulse import PulseResult
 from jaxwave.wavespeed import speed_over
+from conftest import assert_e_over_rho_scaling_and_difference
 
 
 def linear_chain_speed(pressure, radius, material):
@@ -110,17 +110,7 @@ def test_traced_momentum_speed_is_the_forward_one_and_follows_the_scaling_law():
     assert np.isfinite(forward).sum() >= 5
     np.testing.assert_allclose(np.asarray(jax.jit(f.program.arrival_times)(m)), forward, rtol=1e-9)
 
-    def of_logs(z):
-        return f(dataclasses.replace(m, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))
-
-    z = jnp.log(jnp.asarray([m.youngs_modulus, m.density]))
-    grad = np.asarray(jax.jit(jax.grad(forward_gradient(of_logs)))(z))
-    assert grad[0] > 0
-    assert grad[0] == pytest.approx(-grad[1], rel=1e-9)
-    step, h = jax.jit(of_logs), 1e-5
-    difference = float(step(z + jnp.asarray([h, 0.0])) - step(z - jnp.asarray([h, 0.0]))) / (2 * h)
-    assert grad[0] == pytest.approx(difference, rel=1e-4)
-
+    assert_e_over_rho_scaling_and_difference(f, m)
 
 def test_momentum_is_for_pulses():
     with pytest.raises(ValueError, match=r"method \(of a compression pulse\) must be one of \('front',\)"):
