@@ -209,14 +209,20 @@ def no_estimates(monkeypatch):
     monkeypatch.setenv("JAXWAVE_CACHE", "0")
 
 
+def _race(tmp_path, n_amplitudes):
+    """(column file, amplitudes, script) of a sweep process into ``tmp_path/A``."""
+    from jaxwave.io import save_column
+    column = str(save_column(unmeasured_column(), tmp_path / "c.npz"))
+    amplitudes = [float(f"{a:g}") for a in np.geomspace(1e-5, 1e-2, n_amplitudes)]
+    script = RACE_SCRIPT.format(tests=TESTS, column=column, amplitudes=",".join(map(repr, amplitudes)),
+                                out=str(tmp_path / "A"))
+    return column, amplitudes, script
+
+
 def test_two_sweep_processes_on_one_table_one_is_refused_and_a_killed_one_is_taken_over(tmp_path, fake_pulses,
                                                                                         no_estimates):
     import socket
-    from jaxwave.io import save_column
-    column = str(save_column(unmeasured_column(), tmp_path / "c.npz"))
-    amplitudes = [float(f"{a:g}") for a in np.geomspace(1e-5, 1e-2, 200)]
-    script = RACE_SCRIPT.format(tests=TESTS, column=column, amplitudes=",".join(map(repr, amplitudes)),
-                                out=str(tmp_path / "A"))
+    column, amplitudes, script = _race(tmp_path, 200)
     first = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                              text=True)
     assert first.stdout.readline().strip() == "running"                      # holds the lock, writing
@@ -241,11 +247,7 @@ def test_two_sweep_processes_on_one_table_one_is_refused_and_a_killed_one_is_tak
 
 def test_a_real_ctrl_c_keeps_the_finished_rows_says_how_to_resume_and_frees_the_table(tmp_path, fake_pulses,
                                                                                        no_estimates):
-    from jaxwave.io import save_column
-    column = str(save_column(unmeasured_column(), tmp_path / "c.npz"))
-    amplitudes = [float(f"{a:g}") for a in np.geomspace(1e-5, 1e-2, 100)]
-    script = RACE_SCRIPT.format(tests=TESTS, column=column, amplitudes=",".join(map(repr, amplitudes)),
-                                out=str(tmp_path / "A"))
+    column, amplitudes, script = _race(tmp_path, 100)
     child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
     for _ in range(3):
