@@ -171,10 +171,12 @@ def _grain_rows(material, kernel: KernelShape, grains: Grains, j, history, with_
     energies).
 
     Each slot keeps its own side's Mindlin history: the two slots of a pair
-    see exactly negated dr, velocities and histories, so they hold exactly
-    opposite histories and forces. On components (:mod:`jaxwave.engine.vec`),
-    XLA's CPU backend evaluates each slot once, in one loop with its gathers
-    and its sums."""
+    see exactly negated dr, velocities and histories (the spins enter as the
+    commuting sum R_i omega_i + R_j omega_j), so they hold exactly opposite
+    histories and forces. On components (:mod:`jaxwave.engine.vec`), XLA's
+    CPU backend evaluates a frictionless slot in one loop with its gathers
+    and its sums; the Mindlin chain takes about ten passes
+    (docs/performance.md)."""
     pairs = _row_pairs(kernel, grains, j)
     dr = pairs.dr
     dist = jnp.sqrt(vec.dot(dr, dr))
