@@ -1,4 +1,5 @@
-"""The closed-form Hertz force against the gradient of the per-contact energy."""
+"""The contact law and the kernel: the closed-form Hertz force against the gradient of the
+per-contact energy, and the kernel's row reduction against plain sums."""
 
 import jax
 import jax.numpy as jnp
@@ -8,6 +9,7 @@ import pytest
 import jaxwave as jw
 from jaxwave.engine.contact_law import hertz_energy, hertz_force
 from jaxwave.engine.build import EngineSpec, allocate_neighbors, make_engine
+from jaxwave.engine.forces import ContactInputs, force_fn, row_sums
 from conftest import jittered_lattice
 
 
@@ -24,8 +26,8 @@ def _cluster(material, wall=True):
 
 def _contacts(engine, particles, material, x, rows, with_energy=True):
     mass = material.density * particles.volume
-    return engine.forces((x, jnp.zeros_like(x), None, None, None, None, rows, None),
-                         material, particles, mass, with_energy)
+    inputs = ContactInputs(x, jnp.zeros_like(x), None, None, None, None, rows, None)
+    return force_fn(engine.layout, engine.dt)(material, particles, mass, inputs, with_energy)[0]
 
 
 def test_hertz_energy_and_force_are_eq7_and_eq4():
@@ -86,3 +88,30 @@ def test_reverse_mode_has_no_nan_where_contacts_open_and_close(material):
     g_mat, g_x = jax.grad(loss, argnums=(0, 1))(material.astype(jnp.float64), x)
     assert np.all(np.isfinite(np.asarray(g_x)))
     assert all(np.isfinite(float(v)) for v in jax.tree_util.tree_leaves(g_mat))
+
+
+def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
+    rng = np.random.default_rng(0)
+    a, b = (jnp.asarray(rng.normal(size=(7, 5))) for _ in range(2))
+
+    def f(a, b):
+        s = jnp.sin(a) * b
+        return row_sums((s * a, s + b))
+
+    def reference(a, b):
+        s = jnp.sin(a) * b
+        return jnp.sum(s * a, 1), jnp.sum(s + b, 1)
+
+    for got, want in zip(jax.jit(f)(a, b), reference(a, b)):
+        np.testing.assert_allclose(got, want, rtol=1e-14)
+    batched = jax.vmap(f)(jnp.stack([a, 2 * a]), jnp.stack([b, b]))
+    np.testing.assert_allclose(batched[0][1], reference(2 * a, b)[0], rtol=1e-14)
+    tangent = jnp.asarray(rng.normal(size=a.shape))
+    _, jvp_got = jax.jvp(lambda a: f(a, b), (a,), (tangent,))
+    _, jvp_want = jax.jvp(lambda a: reference(a, b), (a,), (tangent,))
+    for got, want in zip(jvp_got, jvp_want):
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+    weights = jnp.arange(7.0)
+    grad_got = jax.grad(lambda a: weights @ f(a, b)[0] + jnp.sum(f(a, b)[1] ** 2))(a)
+    grad_want = jax.grad(lambda a: weights @ reference(a, b)[0] + jnp.sum(reference(a, b)[1] ** 2))(a)
+    np.testing.assert_allclose(grad_got, grad_want, rtol=1e-12)

@@ -1,11 +1,8 @@
-"""Neighbour rows and the kernel's reduction, against independent computations."""
+"""Neighbour rows against a brute-force search."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
-from jaxwave.engine.forces import row_sums
 from jaxwave.engine.neighbors import allocate_grain_rows, grain_neighbor_fns
 from jaxwave.engine.space import column_space
 
@@ -48,30 +45,3 @@ def test_rows_hold_exactly_the_partners_within_reach_in_jax_md_order():
         assert np.all(idx[i][len(row):] == n)          # padding only at the end
         order = [list(candidates[i]).index(j) for j in row]
         assert order == sorted(order)                  # jax-md's order kept
-
-
-def test_row_sums_are_sums_under_jit_vmap_jvp_and_grad():
-    rng = np.random.default_rng(0)
-    a, b = (jnp.asarray(rng.normal(size=(7, 5))) for _ in range(2))
-
-    def f(a, b):
-        s = jnp.sin(a) * b
-        return row_sums((s * a, s + b))
-
-    def reference(a, b):
-        s = jnp.sin(a) * b
-        return jnp.sum(s * a, 1), jnp.sum(s + b, 1)
-
-    for got, want in zip(jax.jit(f)(a, b), reference(a, b)):
-        np.testing.assert_allclose(got, want, rtol=1e-14)
-    batched = jax.vmap(f)(jnp.stack([a, 2 * a]), jnp.stack([b, b]))
-    np.testing.assert_allclose(batched[0][1], reference(2 * a, b)[0], rtol=1e-14)
-    tangent = jnp.asarray(rng.normal(size=a.shape))
-    _, jvp_got = jax.jvp(lambda a: f(a, b), (a,), (tangent,))
-    _, jvp_want = jax.jvp(lambda a: reference(a, b), (a,), (tangent,))
-    for got, want in zip(jvp_got, jvp_want):
-        np.testing.assert_allclose(got, want, rtol=1e-12)
-    weights = jnp.arange(7.0)
-    grad_got = jax.grad(lambda a: weights @ f(a, b)[0] + jnp.sum(f(a, b)[1] ** 2))(a)
-    grad_want = jax.grad(lambda a: weights @ reference(a, b)[0] + jnp.sum(reference(a, b)[1] ** 2))(a)
-    np.testing.assert_allclose(grad_got, grad_want, rtol=1e-12)

@@ -30,9 +30,9 @@ from ..material import Material
 from ..scene import Scene
 from . import observers
 from .fire import fire_fn
-from .forces import ContactInputs, contact_forces_fn, force_fn
+from .forces import force_fn
 from .groups import drives_fn
-from .layout import Layout, Particles, layout_of, masses, member_inverse_mass, particles_of
+from .layout import Layout, Particles, layout_of, masses, particles_of
 from .observers import BinSpec
 from .neighbors import (GrainRows, RowSpec, allocate_bodies, allocate_grains, bound, clear_cell_list_fns,
                         row_spec)
@@ -56,7 +56,6 @@ class Engine:
     chunk: Callable
     batch_init: Callable
     batch_chunk: Callable
-    forces: Callable             # (inputs, material, particles, mass, with_energy) -> Contacts
 
     dt = property(lambda self: self.spec.dt)
     dtype = property(lambda self: self.layout.dtype)
@@ -171,11 +170,6 @@ def build_engine(scene: Scene, material: Material, spec: EngineSpec) -> Engine:
         steer = fire_fn(jnp.asarray((layout.group == 0)[:, None]), drives.slab_mask, layout.dtype)
     init_fn, step_fn = verlet(layout, force_fn(layout, dt), drives, rows, dt, steer)
     init, chunk = recorded(layout, init_fn, step_fn, observer_of(layout, spec), spec.record_every)
-    contacts = contact_forces_fn(layout.terms, dt, layout.lateral_width)
-
-    def forces(inputs, material, p, m, with_energy):
-        return contacts(material, ContactInputs(*inputs), p.radius, m,
-                        member_inverse_mass(layout, m) if layout.n_bodies else None, with_energy)
 
     def batch_chunk(state, material, p, n_records):
         return jax.vmap(functools.partial(chunk, n_records=n_records, axis_name=BATCH), in_axes=(0, None, 0),
@@ -184,7 +178,7 @@ def build_engine(scene: Scene, material: Material, spec: EngineSpec) -> Engine:
     return Engine(layout, rows, spec, jax.jit(init),
                   jax.jit(chunk, static_argnames=("n_records", "axis_name", "remat")),
                   jax.jit(jax.vmap(init, in_axes=(None, 0, 0, 0 if layout.n_bodies else None), axis_name=BATCH)),
-                  jax.jit(batch_chunk, static_argnames=("n_records",)), forces)
+                  jax.jit(batch_chunk, static_argnames=("n_records",)))
 
 
 def recorded(layout: Layout, init_fn, step_fn, observe, record_every: int):

@@ -354,8 +354,7 @@ def contact_forces_fn(terms: Terms, dt: float, lateral_width: float | None) -> C
     kernel = KernelShape(terms, float(dt), lateral_width)
 
     def contacts(material, inputs: ContactInputs, radius, mass, member_inverse_mass, with_energy: bool):
-        return contact_forces(material, kernel, ContactInputs(*inputs), radius, mass, member_inverse_mass,
-                              with_energy)
+        return contact_forces(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
 
     return contacts
 
@@ -371,7 +370,6 @@ def force_fn(layout: Layout, dt: float) -> Callable:
     member_body = jnp.asarray(layout.body_of_member)
 
     def forces(material, p: Particles, m, inputs: ContactInputs, with_energy: bool):
-        inputs = ContactInputs(*inputs)
         c = contacts(material, inputs, p.radius, m, member_inverse_mass(layout, m) if terms.n_bodies else None,
                      with_energy)
         f = c.force
