@@ -175,7 +175,7 @@ def _grain_rows(material, kernel: KernelShape, grains: Grains, j, history, with_
     commuting sum R_i omega_i + R_j omega_j), so they hold exactly opposite
     histories and forces. On components (:mod:`jaxwave.engine.vec`), XLA's
     CPU backend evaluates a frictionless slot in one loop with its gathers
-    and its sums; the Mindlin chain takes about ten passes
+    and its sums; the Mindlin chain takes many separate passes
     (docs/performance.md)."""
     pairs = _row_pairs(kernel, grains, j)
     dr = pairs.dr
