@@ -1,11 +1,13 @@
-"""``invert_material``: recover material parameters from measured wave speeds
-(or per-bin arrival times) by optimisation through the simulator.
+"""``invert_material``: recover material parameters from measured wave speeds,
+per-bin arrival times or other observables of a pulse, by optimisation
+through the simulator.
 
 Each target is one (column, kind, amplitude) condition with a measured
-``wave_speed`` (m/s) and/or ``arrival_times`` (n_bins,) s. The loss is the
-mean of r^2 over all residuals: one per speed target, r = ln v - ln v*, and
-n_bins per arrival-time target, r = (t - t*) / mean(t*), zero in a bin that
-either run did not reach,
+``wave_speed`` (m/s), ``arrival_times`` (n_bins,) s and/or ``observables``
+(any of :data:`jaxwave.sensitivity.OBSERVABLES`). The loss is the mean of
+r^2 over all residuals: one per speed target, r = ln v - ln v*; n_bins per
+arrival-time target, r = (t - t*) / mean(t*), zero in a bin that either run
+did not reach; one per observable, r = (o - o*) / |o*|,
 
 minimised with optax (L-BFGS by default) over unconstrained coordinates:
 ln theta for positive parameters, a logistic map onto the valid interval
@@ -51,6 +53,7 @@ from jaxwave.engine.runs import BATCH, shard_batch
 from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material
 from jaxwave.pulse_drive import KINDS
+from jaxwave.sensitivity import OBSERVABLES, TOP, observables_of
 from jaxwave.tables import read_table
 from jaxwave.wavespeed import SPEED_BINS
 
@@ -98,6 +101,41 @@ def _from_free(name, z, material):
 
 
 @dataclasses.dataclass(frozen=True)
+class Observed:
+    """One measured observable of :data:`jaxwave.sensitivity.OBSERVABLES`:
+    its ``value`` (the observable's units), ``error`` its standard error
+    (same units; None: not given) and ``n`` the packings behind that error
+    (n - 1 degrees of freedom; None: known exactly)."""
+
+    value: float
+    error: float | None = None
+    n: int | None = None
+
+    def check(self, name: str):
+        """Raise a ValueError naming the observable ``name`` where a field is out of range."""
+        if name not in OBSERVABLES:
+            raise ValueError(f"target observable must be one of {OBSERVABLES}, got {name!r}")
+        if not np.isfinite(self.value):
+            raise ValueError(f"target observable {name} must be a finite number, got {self.value}")
+        if self.value == 0 and self.error is None:
+            raise ValueError(f"target observable {name} is 0: give its error (its residual is relative without one)")
+        if self.error is not None and not (np.isfinite(self.error) and self.error > 0):
+            raise ValueError(f"target observable {name}'s error must be a positive number, got {self.error}")
+        if self.n is not None and not (self.error is not None and float(self.n).is_integer() and self.n >= 2):
+            raise ValueError(f"target observable {name}'s n must be an integer >= 2 (the packings behind its "
+                             f"error) and needs an error, got {self.n}")
+
+
+def _observed(value) -> Observed:
+    """An :class:`Observed` from itself, a number, or a (value, error[, n]) sequence."""
+    if isinstance(value, Observed):
+        return value
+    if isinstance(value, (tuple, list)):
+        return Observed(*value)
+    return Observed(float(value))
+
+
+@dataclasses.dataclass(frozen=True)
 class Target:
     """One measured condition: ``column`` (a shipped name, file or Column),
     ``kind``, ``amplitude`` (m; m/s for a compression), and the measured
@@ -106,7 +144,11 @@ class Target:
     simulated speed is then the members' mean. ``wave_speed_error``: the
     standard error of the measured speed, m/s (e.g. over the packings it was
     measured on), and ``wave_speed_n`` the number of packings behind it (its
-    n - 1 degrees of freedom; None: an error known exactly); see
+    n - 1 degrees of freedom; None: an error known exactly).
+    ``observables``: {name: measured} for any of
+    :data:`jaxwave.sensitivity.OBSERVABLES` (the rotational share of the KE,
+    the energy decay with depth, ...), each an :class:`Observed`, a number or
+    a (value, error[, n]) tuple, stored as :class:`Observed`; see
     :func:`invert_material`."""
 
     column: object
@@ -116,14 +158,21 @@ class Target:
     arrival_times: np.ndarray | None = None
     wave_speed_error: float | None = None
     wave_speed_n: int | None = None
+    observables: dict | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"target kind must be one of {KINDS}, got {self.kind!r}")
         if not (np.isfinite(self.amplitude) and self.amplitude > 0):
             raise ValueError(f"target amplitude must be > 0, got {self.amplitude}")
-        if self.wave_speed is None and self.arrival_times is None:
-            raise ValueError("a target needs a wave_speed or arrival_times")
+        if self.wave_speed is None and self.arrival_times is None and not self.observables:
+            raise ValueError("a target needs a wave_speed, arrival_times or observables")
+        if self.observables is not None:
+            if not isinstance(self.observables, dict):
+                raise ValueError(f"target observables must be a dict {{name: value}}, got {self.observables!r}")
+            object.__setattr__(self, "observables", {k: _observed(v) for k, v in self.observables.items()})
+            for name, observed in self.observables.items():
+                observed.check(name)
         if self.wave_speed is not None and not (np.isfinite(self.wave_speed) and self.wave_speed > 0):
             raise ValueError(f"target wave_speed must be a positive number of m/s, got {self.wave_speed}")
         if self.arrival_times is not None and not np.isfinite(self.arrival_times).sum() >= 2:
@@ -268,6 +317,17 @@ def _material_at(z, names, initial: Material) -> Material:
 KNOWN = (1.0, math.inf, 0.0, math.inf)
 
 
+def _over_error(difference, measured, spread, n, members: int):
+    """(``difference`` over the standard error of the difference, its
+    variance parts (4,)): ``measured`` the target's variance (``n`` packings
+    behind it, None: known), ``spread`` the simulated ensemble mean's
+    (``members`` packings, M - 1 degrees of freedom)."""
+    total = measured + spread
+    target_dof = math.inf if n is None else n - 1
+    parts = jnp.stack([measured / total, target_dof, spread / total, members - 1 if members > 1 else math.inf])
+    return difference / jnp.sqrt(total), jax.lax.stop_gradient(parts)
+
+
 def _speed_residual(speeds, target: Target):
     """(residual, its variance parts (4,)): ln(mean simulated speed /
     measured); with the target's standard error, over the relative standard
@@ -281,10 +341,28 @@ def _speed_residual(speeds, target: Target):
     measured = (target.wave_speed_error / target.wave_speed) ** 2
     spread = (jax.lax.stop_gradient(jnp.var(speeds, ddof=1) / len(speeds) / mean**2) if len(speeds) > 1
               else 0.0)
-    total = measured + spread
-    target_dof = math.inf if target.wave_speed_n is None else target.wave_speed_n - 1
-    parts = jnp.stack([measured / total, target_dof, spread / total, len(speeds) - 1 if len(speeds) > 1 else math.inf])
-    return r / jnp.sqrt(total), jax.lax.stop_gradient(parts)
+    return _over_error(r, measured, spread, target.wave_speed_n, len(speeds))
+
+
+def _observable_residuals(values, target: Target):
+    """(residuals (k,), their variance parts (k, 4)) of the target's k
+    observables from the members' values, each (len(OBSERVABLES),): the
+    members' mean less the measured value, over |measured| where no error is
+    given, else over the standard error of the difference (the measured error
+    and the members' scatter / sqrt(M) in quadrature, as a speed's)."""
+    values = jnp.stack(values)
+    residuals, parts = [], []
+    for name, observed in target.observables.items():
+        members = values[:, OBSERVABLES.index(name)]
+        difference = jnp.mean(members) - observed.value
+        if observed.error is None:
+            r, p = difference / abs(observed.value), jnp.asarray(KNOWN)
+        else:
+            spread = jax.lax.stop_gradient(jnp.var(members, ddof=1) / len(members)) if len(members) > 1 else 0.0
+            r, p = _over_error(difference, observed.error**2, spread, observed.n, len(members))
+        residuals.append(r)
+        parts.append(p)
+    return jnp.stack(residuals), jnp.stack(parts)
 
 
 def _times_residual(times, target: Target):
@@ -297,25 +375,51 @@ def _times_residual(times, target: Target):
     return r, jnp.tile(jnp.asarray(KNOWN), (len(measured), 1))
 
 
-def _residual_fn(conditions, names, initial: Material, bins):
+def _measured(program, material, amplitudes, n_targets: int, observe: bool, top: float):
+    """One program's (arrival times (n_targets, n_bins) s, observables
+    (n_targets, len(OBSERVABLES)) or None unless ``observe``) over its
+    ``amplitudes``, as one batched run; NaN where a run failed."""
+    def one(amplitude):
+        bins, failed = program.bins(material, amplitude=amplitude, axis_name=BATCH)
+        times = jnp.where(failed, jnp.nan, program.arrivals_of(bins, material, amplitude))
+        if not observe:
+            return times, None
+        values = observables_of(bins, times, program.reference.bed_height, top)
+        return times, jnp.where(failed, jnp.nan, values)
+
+    times, values = jax.vmap(one, axis_name=BATCH)(shard_batch(amplitudes))
+    return times[:n_targets], None if values is None else values[:n_targets]
+
+
+def _residual_fn(conditions, names, initial: Material, bins, top: float = TOP):
     """``residuals(z) -> (r, (r, parts))``: r holds one residual per speed
-    target and n_bins per arrival-time target, from each condition's members
-    (their mean speed, mean times); parts (len(r), 4) their variance parts."""
+    target, n_bins per arrival-time target and one per target observable,
+    from each condition's members (their mean speed, times, observables);
+    parts (len(r), 4) their variance parts."""
     def residuals(z):
         material = _material_at(z, names, initial)
         out = []
         for programs, amplitudes, targets in conditions:
-            times = [jax.vmap(lambda a, p=p: p.arrival_times(material, amplitude=a, axis_name=BATCH),
-                              axis_name=BATCH)(shard_batch(amplitudes))[:len(targets)] for p in programs]
+            observe = any(t.observables for t in targets)
+            measured = [_measured(p, material, amplitudes, len(targets), observe, top) for p in programs]
             for k, t in enumerate(targets):
                 if t.wave_speed is not None:
-                    out.append(_speed_residual([p.speed_of(ts[k], bins) for p, ts in zip(programs, times)], t))
+                    out.append(_speed_residual([p.speed_of(ts[k], bins) for p, (ts, _) in zip(programs, measured)],
+                                               t))
                 if t.arrival_times is not None:
-                    out.append(_times_residual(sum(ts[k] for ts in times) / len(times), t))
+                    out.append(_times_residual(sum(ts[k] for ts, _ in measured) / len(measured), t))
+                if t.observables:
+                    out.append(_observable_residuals([values[k] for _, values in measured], t))
         r = jnp.concatenate([jnp.atleast_1d(r) for r, _ in out])
         return r, (r, jnp.concatenate([jnp.reshape(parts, (-1, 4)) for _, parts in out]))
 
     return residuals
+
+
+def _with_errors(targets) -> set:
+    """{whether each measured speed and observable carries a standard error}."""
+    speeds = {t.wave_speed_error is not None for t in targets if t.wave_speed is not None}
+    return speeds | {o.error is not None for t in targets for o in (t.observables or {}).values()}
 
 
 def _checked(column, targets, params, initial, noise):
@@ -329,11 +433,12 @@ def _checked(column, targets, params, initial, noise):
     targets = [t if isinstance(t, Target) else Target(**{"column": column, **t}) for t in targets]
     if not targets:
         raise ValueError("targets must hold at least one condition")
-    with_error = {t.wave_speed_error is not None for t in targets if t.wave_speed is not None}
+    with_error = _with_errors(targets)
     if len(with_error) > 1:
-        raise ValueError("give every speed target a wave_speed_error, or none")
+        raise ValueError("give every speed target a wave_speed_error and every target observable an error, "
+                         "or none")
     if with_error == {True} and noise is not None:
-        raise ValueError("noise and the targets' wave_speed_error both set the uncertainty: give one")
+        raise ValueError("noise and the targets' standard errors both set the uncertainty: give one")
     if initial is None:
         source = column if column is not None else targets[0].column
         source = source[0] if isinstance(source, (list, tuple)) else source
@@ -422,8 +527,8 @@ def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
 
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
                     steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
-                    noise: float | None = None,
-                    bins=SPEED_BINS, progress: bool = True, **pulse_options) -> InversionResult:
+                    noise: float | None = None, bins=SPEED_BINS, top: float = TOP, progress: bool = True,
+                    **pulse_options) -> InversionResult:
     """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
 
     Args:
@@ -440,16 +545,20 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
       tolerance: stop when the loss is below this, or (converged to a
         stationary point) the gradient norm below ``gradient_tolerance``.
       noise: relative 1-sigma of the targets, for ``std``. Targets with a
-        ``wave_speed_error`` set it themselves: each speed residual is over
+        ``wave_speed_error`` (observables with an ``error``) set it
+        themselves: each speed or observable residual is over
         the standard error of the difference (the target's and the simulated
         ensemble mean's), so ``std`` includes the packing-to-packing scatter
         on both sides, inflated by sqrt(chi2 / dof) when that exceeds 1.
       bins: the speed's bins, numbered from 1 (two: between them; more: a fit over them), or "fit".
+      top: m, the top section of a ``speed_top`` observable
+        (:func:`jaxwave.sensitivity.observables_of`); observables are timed
+        by the programs' ``arrival`` as the speeds are.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
     """
     names, targets, initial = _checked(column, targets, params, initial, noise)
     start = time.perf_counter()
-    residuals = _residual_fn(_conditions(targets, initial, pulse_options, bins), names, initial, bins)
+    residuals = _residual_fn(_conditions(targets, initial, pulse_options, bins), names, initial, bins, top)
 
     @forward_gradient    # one jvp per parameter, cheaper than the reverse sweep for one or two
     def loss(z):
@@ -458,7 +567,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
     z, history, converged, evaluations = _minimise(loss, z, names, initial, steps, optimizer, tolerance,
                                                    gradient_tolerance, progress)
-    weighted = any(t.wave_speed_error is not None for t in targets)
+    weighted = True in _with_errors(targets)
     values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted)
     return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, dofs, free_std, history,
                            [h["loss"] for h in history], r, evaluations, converged, time.perf_counter() - start)

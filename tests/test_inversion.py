@@ -77,7 +77,7 @@ def test_bad_parameters_and_targets(tmp_path, column):
         invert_material(column, [dict(kind="P", amplitude=1e-4, wave_speed=200.0)], ("mu",))
     with pytest.raises(ValueError, match="kind must be one of"):
         Target(column, "Q", 1e-4, 200.0)
-    with pytest.raises(ValueError, match="wave_speed or arrival_times"):
+    with pytest.raises(ValueError, match="wave_speed, arrival_times or observables"):
         Target(column, "P", 1e-4)
     with pytest.raises(ValueError, match="wave_speed_n must be an integer >= 2"):
         Target(column, "P", 1e-4, 200.0, wave_speed_error=2.0, wave_speed_n=1)

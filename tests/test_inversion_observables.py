@@ -1,0 +1,101 @@
+"""inverse.invert_material on observable targets, checked against closed forms.
+
+A hand-built program stands in for the simulator: its bins hold a
+rotational share mu / (1 + mu) and its arrivals a front at
+v = V0 sqrt(E / E0), so the recovered (E, mu), their standard errors and
+their t intervals follow by hand.
+"""
+
+import math
+import types
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import inverse.inversion as inversion
+from inverse.inversion import Observed, Target, invert_material
+from jaxwave.material import Material
+from jaxwave.sensitivity import OBSERVABLES
+from jaxwave.wavespeed import bin_centres, speed_over
+
+HEIGHT, N_BINS, V0, E0 = 1.0, 8, 100.0, 1e8
+T_975_3 = 3.182446305284263      # two-sided 95 % Student-t quantile at 3 degrees of freedom
+
+
+class ClosedFormProgram:
+    """Bins and arrivals with closed-form observables (module docstring)."""
+
+    reference = types.SimpleNamespace(bed_height=HEIGHT)
+
+    def bins(self, material, amplitude=None, axis_name=None):
+        tke = jnp.ones((4, N_BINS))
+        bins = types.SimpleNamespace(tke=tke, rke=material.friction * tke, vmax=jnp.ones((4, N_BINS, 3)),
+                                     stress=jnp.ones((4, N_BINS)))
+        return bins, jnp.asarray(False)
+
+    def arrivals_of(self, bins, material, amplitude=None):
+        speed = V0 * jnp.sqrt(material.youngs_modulus / E0)
+        return (HEIGHT - bin_centres(N_BINS, HEIGHT)) / speed
+
+    def speed_of(self, arrivals, bins):
+        return speed_over(arrivals, HEIGHT, bins)
+
+
+@pytest.fixture
+def closed_form(monkeypatch):
+    monkeypatch.setattr(inversion, "differentiable_pulse", lambda *args, **kw: ClosedFormProgram())
+
+
+def test_observable_targets_recover_e_and_mu_with_closed_form_errors(closed_form):
+    mu, e = 0.3, 2 * E0
+    share_err, speed_err = 0.01, 2.0
+    observed = {"rotational_share": (mu / (1 + mu), share_err, 4), "speed_bed": (V0 * math.sqrt(2), speed_err, 4)}
+    start = Material(E0, 0.25, 2000.0, friction=0.5)
+    fitted = invert_material("closed form", [Target("closed form", "P", 1e-3, observables=observed)],
+                             params=("E", "mu"), initial=start, steps=40, progress=False)
+    assert fitted.values["friction"] == pytest.approx(mu, rel=1e-6)
+    assert fitted.values["youngs_modulus"] == pytest.approx(e, rel=1e-6)
+    # one residual per observable over its error: d r / d ln mu = mu / (1 + mu)^2 / err, d r / d ln E = v / 2 / err
+    free_mu, free_e = share_err * (1 + mu) ** 2 / mu, speed_err / (V0 * math.sqrt(2) / 2)
+    assert fitted.free_std["friction"] == pytest.approx(free_mu, rel=1e-6)
+    assert fitted.free_std["youngs_modulus"] == pytest.approx(free_e, rel=1e-6)
+    assert fitted.std["friction"] == pytest.approx(mu * free_mu, rel=1e-6)
+    assert fitted.dof["friction"] == pytest.approx(3.0) and fitted.dof["youngs_modulus"] == pytest.approx(3.0)
+    low, high = fitted.interval(0.95)["friction"]
+    assert (low, high) == pytest.approx((mu * math.exp(-T_975_3 * free_mu), mu * math.exp(T_975_3 * free_mu)),
+                                        rel=1e-6)
+
+
+def test_observable_residuals_are_relative_or_over_the_error_of_the_difference():
+    share = OBSERVABLES.index("rotational_share")
+    members = [jnp.zeros(len(OBSERVABLES)).at[share].set(v) for v in (0.10, 0.14)]
+    plain = Target("c", "P", 1e-3, observables={"rotational_share": 0.1})
+    r, parts = inversion._observable_residuals(members, plain)
+    assert float(r[0]) == pytest.approx((0.12 - 0.1) / 0.1)
+    assert np.asarray(parts[0]).tolist() == [1.0, math.inf, 0.0, math.inf]
+    weighted = Target("c", "P", 1e-3, observables={"rotational_share": Observed(0.1, 0.03, 5)})
+    r, parts = inversion._observable_residuals(members, weighted)
+    spread = np.var([0.10, 0.14], ddof=1) / 2                 # the simulated mean's variance, 1 dof
+    total = 0.03**2 + spread
+    assert float(r[0]) == pytest.approx(0.02 / math.sqrt(total))
+    assert np.asarray(parts[0]) == pytest.approx([0.03**2 / total, 4.0, spread / total, 1.0])
+
+
+@pytest.mark.parametrize("observables, message", [
+    ({"speed": 1.0}, "must be one of"),
+    ({"rotational_share": (0.1, -1.0)}, "error must be a positive number"),
+    ({"rotational_share": (0.1, None, 4)}, "needs an error"),
+    ({"energy_decay": 0.0}, "is 0: give its error"),
+    ([0.1], "must be a dict"),
+])
+def test_bad_observable_targets_name_the_field(observables, message):
+    with pytest.raises(ValueError, match=message):
+        Target("c", "P", 1e-3, observables=observables)
+
+
+def test_observables_with_and_without_errors_do_not_mix(closed_form):
+    targets = [Target("c", "P", 1e-3, observables={"rotational_share": (0.2, 0.01), "speed_bed": 100.0})]
+    with pytest.raises(ValueError, match="or none"):
+        invert_material("c", targets, params=("mu",), initial=Material(E0, 0.25, 2000.0, friction=0.5),
+                        progress=False)
