@@ -1,5 +1,7 @@
-"""The command line: an input error is one line naming the argument and its valid values, exit 2."""
+"""The command line: an input error is one line naming the argument and its valid values, exit 2;
+a pulse writes its summary as JSON and its plots."""
 
+import json
 
 import pytest
 
@@ -110,3 +112,19 @@ def test_ctrl_c_prints_one_line_of_what_was_kept_and_exits_130(argv, patched, ke
     assert stop.value.code == 130 and "Traceback" not in err, err
     assert err.splitlines()[-1] == f"jaxwave {argv[0]}: interrupted: {kept.format(out=out)}"   # after the progress bar
     assert not list(tmp_path.rglob("*.lock"))                # the tables' locks are released
+
+
+def test_cli_pulse_writes_json(chains, tmp_path, capsys):
+    # the pulse of tests/test_pulse.py's arrivals test (one compiled engine)
+    from jaxwave.io import save_column
+    path = save_column(chains, tmp_path / "chains.npz")
+    cli(["pulse", str(path), "--kind", "P", "--amplitude", "1e-5", "--duration", "2e-3", "--json", "-",
+         "--plots", str(tmp_path)])
+    out = json.loads(capsys.readouterr().out)
+    for key in ("kind", "amplitude", "confining_pressure", "induced_pressure", "stable_pressure", "wave_speed",
+                "wave_speed_fit", "arrival_times", "n_particles", "n_steps", "wall_seconds",
+                "particle_steps_per_second"):
+        assert key in out
+    assert len(out["arrival_times"]) == 25 and out["arrival_times"][0] is None and out["arrival_times"][-1] > 0
+    assert (tmp_path / "energies-P.png").stat().st_size > 10_000
+    assert (tmp_path / "envelopes-P.png").stat().st_size > 10_000

@@ -132,3 +132,22 @@ def test_info_refuses_a_bad_file_in_one_line_and_labels_a_measured_pressure(good
     assert capsys.readouterr().out.splitlines()[0] == "confining pressure  900 Pa (given)"
     cli(["info", "seed-1000Pa"])
     assert capsys.readouterr().out.splitlines()[0] == "confining pressure  1000 Pa (target)"
+
+
+@pytest.mark.parametrize("name", ["seed-0.1Pa", "seed-100Pa", "seed-1000Pa", "seed-10000Pa", "seed-50000Pa"])
+def test_each_shipped_pressure_is_four_independent_packings_at_rest_on_the_wall(name):
+    members = jw.load_ensemble(name)
+    assert len(members) >= 4
+    np.testing.assert_array_equal(members[0].position, jw.load_column(name).position)   # member 0 is the column
+    assert len({c.seed for c in members}) == len(members)                              # independent beds
+    assert len({c.n_grains for c in members}) == 1                                    # one structure: they batch
+    for c in members:
+        # The wall carries P_c: Hertz's closed form on each grain's overlap with the plane y = 0.
+        grains = c.group == 0
+        overlap = np.clip(c.radius[grains] - c.position[grains, 1], 0.0, None)
+        e_star = c.material.youngs_modulus / (2 * (1 - c.material.poisson_ratio ** 2))
+        force = 4.0 / 3.0 * e_star * np.sqrt(c.radius[grains]) * overlap ** 1.5
+        assert force.sum() / c.width ** 2 == pytest.approx(c.confining_pressure, rel=0.01)
+    assert not np.allclose(members[1].position[:100], members[2].position[:100])
+    with pytest.raises(ValueError, match=f"size must be an integer in 1..{len(members)}"):
+        jw.load_ensemble(name, len(members) + 1)

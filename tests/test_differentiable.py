@@ -50,14 +50,25 @@ def test_gradient_matches_finite_differences_frictionless(column, frictionless):
         assert central_difference(forward, material, name, 1e-4) == pytest.approx(exact, rel=1e-4), name
 
 
-def test_only_e_over_rho_matters():
+@pytest.fixture(scope="module")
+def short_chains():
+    """9 Hertz chains of 24 grains at 1 kPa: a short column keeps the
+    reverse-mode program small (the members of tests/test_ensemble.py have
+    its structure)."""
+    return chain_column(1000.0, n_layers=24)
+
+
+@pytest.fixture(scope="module")
+def fitted_speed(short_chains):
+    """The fitted P speed of a 1.5 ms, 1e-5 m pulse on :func:`short_chains`, traceable."""
+    return wave_speed_fn(short_chains, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
+
+
+def test_only_e_over_rho_matters(short_chains, fitted_speed):
     # Scaling E and rho together scales every force and mass alike: the
     # motion is unchanged, so d ln v / d ln E = -d ln v / d ln rho exactly.
-    # (A short chain column keeps the reverse-mode program small.)
-    column = chain_column(1000.0, n_layers=24)
-    f = wave_speed_fn(column, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
-    m = column.material
-    grad = jax.jit(jax.grad(f))(m)
+    m = short_chains.material
+    grad = jax.jit(jax.grad(fitted_speed))(m)
     assert float(grad.youngs_modulus) > 0
     assert float(grad.youngs_modulus) * m.youngs_modulus == pytest.approx(-float(grad.density) * m.density,
                                                                           rel=1e-9)
@@ -74,14 +85,12 @@ def test_forward_gradient_of_a_closed_form():
     np.testing.assert_allclose(grad, exact, rtol=1e-13)
 
 
-def test_forward_gradient_of_a_pulse_follows_the_scaling_law_and_finite_differences():
-    # the chain column of the test above, derivatives in ln E and ln rho by forward mode
-    column = chain_column(1000.0, n_layers=24)
-    f = wave_speed_fn(column, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
-    m = column.material
+def test_forward_gradient_of_a_pulse_follows_the_scaling_law_and_finite_differences(short_chains, fitted_speed):
+    # the pulse of the test above, derivatives in ln E and ln rho by forward mode
+    m = short_chains.material
 
     def of_logs(z):
-        return f(dataclasses.replace(m, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))
+        return fitted_speed(dataclasses.replace(m, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))
 
     z = jnp.log(jnp.asarray([m.youngs_modulus, m.density]))
     grad = np.asarray(jax.jit(jax.grad(forward_gradient(of_logs)))(z))
@@ -92,19 +101,20 @@ def test_forward_gradient_of_a_pulse_follows_the_scaling_law_and_finite_differen
     assert grad[0] == pytest.approx(difference, rel=1e-4)
 
 
-def test_fixed_bins_time_exactly_the_listed_bins_from_any_construction_material():
+def test_fixed_bins_time_exactly_the_listed_bins_from_any_construction_material(short_chains):
     # "rise-fixed" over listed bins: a program built at 0.8 E gives, at E, the
     # speed of one built at E, and its arrivals are the rises through half the
     # peak energy of a forward pulse's bins at E (jaxwave.wavespeed.rise_times).
-    column = chain_column(1000.0, n_layers=24)
+    column = short_chains
     m = column.material
     options = dict(duration=1.5e-3, n_bins=8, arrival="rise-fixed")
     bins = (7, 6, 5, 4)
     at_truth = wave_speed_fn(column, "P", 1e-5, bins=bins, **options)
     start = dataclasses.replace(m, youngs_modulus=0.8 * m.youngs_modulus)
     from_start = wave_speed_fn(column, "P", 1e-5, bins=bins, material=start, **options)
-    assert float(from_start(m)) == pytest.approx(float(at_truth(m)), rel=1e-12)
     times = np.asarray(from_start.program.arrival_times(m))
+    speed = float(from_start.program.speed_of(jnp.asarray(times), bins))     # = from_start(m), from its run
+    assert speed == pytest.approx(float(at_truth(m)), rel=1e-12)
     forward = jw.pulse(column, "P", 1e-5, duration=1.5e-3, n_bins=8, progress=False)
     rises = np.asarray(rise_times(forward.time, forward.bin_kinetic_energy))
     listed = np.isin(np.arange(1, 9), bins)

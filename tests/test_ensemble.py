@@ -11,7 +11,8 @@ from jaxwave.column import chain_column
 from jaxwave.ensemble import mean_and_error
 from jaxwave.sweep import ensemble_table, read_table
 
-OPTIONS = dict(duration=8e-4, n_bins=8, amplitude=1e-5, kind="P")
+# the pulse of tests/test_differentiable.py on columns of its structure (one compiled engine)
+OPTIONS = dict(duration=1.5e-3, n_bins=8, amplitude=1e-5, kind="P")
 
 
 @pytest.fixture(scope="module")
@@ -74,22 +75,3 @@ def test_sweep_of_an_ensemble_has_a_row_per_member_and_resumes_by_member(members
     assert mean["n_members"] == 3 and mean["wave_speed_fit_n"] == 3
     assert mean["wave_speed_fit"] == pytest.approx(speeds.mean(), rel=1e-14)
     assert mean["wave_speed_fit_error"] == pytest.approx(np.std(speeds, ddof=1) / math.sqrt(3), rel=1e-12)
-
-
-@pytest.mark.parametrize("name", ["seed-0.1Pa", "seed-100Pa", "seed-1000Pa", "seed-10000Pa", "seed-50000Pa"])
-def test_each_shipped_pressure_is_four_independent_packings_at_rest_on_the_wall(name):
-    members = jw.load_ensemble(name)
-    assert len(members) >= 4
-    np.testing.assert_array_equal(members[0].position, jw.load_column(name).position)   # member 0 is the column
-    assert len({c.seed for c in members}) == len(members)                              # independent beds
-    assert len({c.n_grains for c in members}) == 1                                    # one structure: they batch
-    for c in members:
-        # The wall carries P_c: Hertz's closed form on each grain's overlap with the plane y = 0.
-        grains = c.group == 0
-        overlap = np.clip(c.radius[grains] - c.position[grains, 1], 0.0, None)
-        e_star = c.material.youngs_modulus / (2 * (1 - c.material.poisson_ratio ** 2))
-        force = 4.0 / 3.0 * e_star * np.sqrt(c.radius[grains]) * overlap ** 1.5
-        assert force.sum() / c.width ** 2 == pytest.approx(c.confining_pressure, rel=0.01)
-    assert not np.allclose(members[1].position[:100], members[2].position[:100])
-    with pytest.raises(ValueError, match=f"size must be an integer in 1..{len(members)}"):
-        jw.load_ensemble(name, len(members) + 1)

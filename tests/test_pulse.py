@@ -1,15 +1,11 @@
 """Pulses on exactly force-balanced Hertz-chain columns (fast, analytic)."""
 
-import json
-
 import numpy as np
 import pytest
 
 import jaxwave as jw
-from jaxwave.cli import main as cli
 from jaxwave.column import chain_sound_speed
 from jaxwave.pulse_drive import pulse_scene
-from jaxwave.io import save_column
 
 
 
@@ -25,7 +21,7 @@ def test_small_long_pulse_travels_at_the_chain_sound_speed(chains):
 
 
 def test_arrivals_increase_away_from_the_piston_and_soft_agrees(chains):
-    res = jw.pulse(chains, "P", amplitude=1e-5, duration=2e-3)     # the CLI test's engine (25 bins)
+    res = jw.pulse(chains, "P", amplitude=1e-5, duration=2e-3)     # the CLI pulse test's engine (25 bins)
     peak, soft = res.arrival_times("peak"), res.arrival_times("soft")
     reached = ~np.isnan(peak)
     assert reached.sum() >= 6 and reached[-1]
@@ -82,17 +78,3 @@ def test_s_pulse_drives_the_top_layers_along_x_then_releases_them(chains):
 def test_bad_pulse_arguments(chains, kwargs, message):
     with pytest.raises(ValueError, match=message):
         jw.pulse(chains, **kwargs)
-
-
-def test_cli_pulse_writes_json(chains, tmp_path, capsys):
-    path = save_column(chains, tmp_path / "chains.npz")
-    cli(["pulse", str(path), "--kind", "P", "--amplitude", "1e-5", "--duration", "1e-3", "--json", "-",
-         "--plots", str(tmp_path)])
-    out = json.loads(capsys.readouterr().out)
-    for key in ("kind", "amplitude", "confining_pressure", "induced_pressure", "stable_pressure", "wave_speed",
-                "wave_speed_fit", "arrival_times", "n_particles", "n_steps", "wall_seconds",
-                "particle_steps_per_second"):
-        assert key in out
-    assert len(out["arrival_times"]) == 25 and out["arrival_times"][0] is None and out["arrival_times"][-1] > 0
-    assert (tmp_path / "energies-P.png").stat().st_size > 10_000
-    assert (tmp_path / "envelopes-P.png").stat().st_size > 10_000

@@ -289,3 +289,56 @@ def test_any_interleaving_of_sweeps_and_kills_holds_each_pulse_at_most_once(swee
             held = read_table(table) if table.exists() else []
         assert duplicate_rows(held) == []
         assert len({(r["kind"], r["amplitude"]) for r in held}) == len(held)
+
+
+def test_a_torn_last_line_is_dropped_with_a_warning_and_rerun(stub, tmp_path, fake_pulses):
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+    text = table.read_bytes()
+    table.write_bytes(text[:-40])                                  # cut inside the last row's arrival times
+    with pytest.warns(TornRowWarning, match="sweep.csv: dropped row 3, its last line, cut short by an interrupted"):
+        assert len(read_table(table)) == 2
+    with pytest.warns(UserWarning, match="dropped row 3"):
+        rows = jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+    assert fake_pulses[-1] == ("P", [3e-5]) and len(rows) == 3
+    assert table.read_bytes() == text                              # rewritten intact, row 3 once
+
+
+FAULT_SCRIPT = """
+import importlib, sys, numpy as np
+sys.path.insert(0, {tests!r})
+import jaxwave as jw
+from conftest import unmeasured_column
+from conftest import FakePulse
+sweep_module = importlib.import_module("jaxwave.sweep")
+sweep_module.pulses = lambda column, kind, amplitudes, **o: [FakePulse(kind, a) for a in amplitudes]
+print("ready", flush=True)
+jw.sweep([unmeasured_column()], {amplitudes!r}, ["P", "S"], table={table!r}, progress=False)
+"""
+
+
+def test_a_sweep_killed_while_writing_resumes_with_an_intact_table(stub, tmp_path, fake_pulses):
+    import signal
+    import time
+    table = tmp_path / "sweep.csv"
+    amplitudes = [float(a) for a in np.linspace(1e-5, 1e-2, 60)]
+    script = FAULT_SCRIPT.format(tests=os.path.dirname(__file__), amplitudes=amplitudes, table=str(table))
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    deadline = time.monotonic() + 60
+    while (not table.exists() or table.stat().st_size < 10_000) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert child.returncode == -signal.SIGKILL
+    written = len(table.read_text().splitlines()) - 1
+    assert 0 < written < 120                                       # killed mid-sweep
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)               # the torn line, if the kill tore one
+        rows = jw.sweep([stub], amplitudes, ["P", "S"], table=table, progress=False)
+    assert len(rows) == 120
+    table_rows = read_table(table)
+    keys = [(r["kind"], r["amplitude"]) for r in table_rows]
+    assert sorted(keys) == sorted((k, a) for k in ("P", "S") for a in amplitudes)      # each row once
+    assert all(len(r["arrival_times"]) == 25 for r in table_rows)
