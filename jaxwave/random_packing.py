@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .engine import jaxmd
 from .engine.space import column_space
 
 
@@ -26,7 +27,7 @@ def random_packing(n: int, lateral_width: float = 0.15, radius_range=(0.01, 0.01
     """
     if not 0 < packing_fraction < 0.64:
         raise ValueError(f"packing_fraction must be in (0, 0.64), got {packing_fraction}")
-    from jax_md import minimize, partition   # here, not at import: it takes seconds
+    minimize, partition = jaxmd.module("minimize"), jaxmd.module("partition")
     rng = np.random.default_rng(seed)
     radius = rng.uniform(radius_range[0], radius_range[1], n)
     height = (4.0 / 3.0) * np.pi * np.sum(radius**3) / (packing_fraction * lateral_width**2)

@@ -115,3 +115,22 @@ def test_importing_jaxwave_leaves_jax_md_for_the_first_run():
     code = "import sys, jaxwave, jaxwave.cli; print('jax_md' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_jax_md_is_imported_by_module_without_its_package_init_and_stays_whole():
+    # jax-md's package __init__ imports all of jax-md (its neural networks and
+    # rigid bodies: seconds); the library takes only the modules it uses, and
+    # a later import jax_md still gets the real package, bound to them
+    for path in ROOT.joinpath("jaxwave").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not any(n == "jax_md" or n.startswith("jax_md.") for n in names), path
+    code = ("import sys\n"
+            "from jaxwave.engine import jaxmd\n"
+            "partition, minimize = jaxmd.module('partition'), jaxmd.module('minimize')\n"
+            "print(callable(partition.neighbor_list), 'jax_md.rigid_body' in sys.modules, 'jax_md' in sys.modules)\n"
+            "import jax_md\n"
+            "print(jax_md.partition is partition, jax_md.minimize is minimize, callable(jax_md.rigid_body.RigidBody))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "False", "False", "True", "True", "True"]

@@ -34,13 +34,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..scene import Scene
+from . import jaxmd
 from .layout import Layout
 from .space import column_space
 
 def grain_neighbor_fns(displacement, box, cutoff: float, skin: float, capacity_multiplier: float):
     """jax-md Dense neighbour list of grains within ``cutoff`` (m; includes
     the skin), rebuilt when a grain has moved more than ``skin / 2``."""
-    from jax_md import partition
+    partition = jaxmd.module("partition")
     return partition.neighbor_list(
         displacement, jnp.asarray(box), cutoff, dr_threshold=skin,
         capacity_multiplier=capacity_multiplier, format=partition.NeighborListFormat.Dense)
@@ -145,7 +146,7 @@ def rebuild_grain_rows(template: GrainRows, position, radius, skin: float, displ
     """Rows for new positions with the widths and jax-md functions of
     ``template`` (so a jitted caller is not retraced): a forced jax-md
     rebuild, then compaction. Overflow is flagged as usual."""
-    from jax_md import partition
+    partition = jaxmd.module("partition")
     stale = dataclasses.replace(template.neighbors, reference_position=position + 1e3,
                                 error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
     neighbors = stale.update(position)
