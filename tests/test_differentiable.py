@@ -65,6 +65,7 @@ def fitted_speed(short_chains):
     return wave_speed_fn(short_chains, "P", 1e-5, duration=1.5e-3, n_bins=8, bins="fit")
 
 
+@pytest.mark.slow
 def test_only_e_over_rho_matters(short_chains, fitted_speed):
     # Scaling E and rho together scales every force and mass alike: the
     # motion is unchanged, so d ln v / d ln E = -d ln v / d ln rho exactly.

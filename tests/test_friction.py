@@ -49,6 +49,7 @@ def test_then_rolls_without_slip_at_five_sevenths(launched):
     assert e[rolling].mean() == pytest.approx(0.5 * m * V0**2 * 5 / 7, rel=2e-3)
 
 
+@pytest.mark.slow
 def test_both_copies_of_a_pair_history_stay_opposite_over_a_long_run():
     """Each grain keeps its own Mindlin history of a contact in its own row
     slot; the two copies must stay equal and opposite through sticking,

@@ -35,6 +35,7 @@ def linear_chain_speed(pressure, radius, material):
     return (2 * radius - delta) * np.sqrt(k / m), 2 * np.sqrt(k / m)
 
 
+@pytest.mark.slow
 def test_a_weak_long_pulse_on_hertz_chains_arrives_at_the_linear_sound_speed():
     # A = 1e-9 m << the 6e-7 m static overlap (linear); f = 500 Hz is 0.17 of
     # the chain's cut-off omega_max = 2 sqrt(k / m), where the group velocity
