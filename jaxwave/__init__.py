@@ -6,13 +6,15 @@ float64 is enabled on import (docs/design.md §3: at P_c = 0.1 Pa overlaps are ~
 
 import warnings
 
-import jax
+from .compile_cache import enable_compilation_cache, quiet_cached_loads
+
+quiet_cached_loads()   # before jax loads XLA: see jaxwave.compile_cache
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # jax-md's O(N^2) neighbour search scatters int64 ids into int32 (its code, harmless).
 warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
-
-from .compile_cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
 

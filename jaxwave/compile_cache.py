@@ -6,14 +6,19 @@ The cache lives in ``$XDG_CACHE_HOME/jaxwave`` (else ``~/.cache/jaxwave``).
 compiled XLA programs only, keyed by jax on the program, its shapes, the
 compiler options and the jax version, so a result never depends on it: a
 cached program is the program the compiler would build again.
+
+XLA's CPU loader logs an error for every program it loads from the cache,
+because it takes two LLVM tuning attributes the compiler records
+(``+prefer-no-gather``, ``+prefer-no-scatter``) for CPU features the host
+lacks (openxla/xla#44565); the programs load and run as compiled. With the
+cache on, :func:`quiet_cached_loads` raises XLA's C++ log threshold, unless
+the user set ``TF_CPP_MIN_LOG_LEVEL``, before jax loads XLA.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-
-import jax
 
 OFF = ("0", "off", "false", "no", "")
 
@@ -41,6 +46,15 @@ def enable_compilation_cache(environ=None) -> Path | None:
         return None
     if not os.access(directory, os.W_OK):
         return None
+    import jax
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return directory
+
+
+def quiet_cached_loads(environ=None):
+    """With the cache on, show only XLA's fatal C++ messages unless
+    ``TF_CPP_MIN_LOG_LEVEL`` is set (read once, when jax first loads XLA)."""
+    environ = os.environ if environ is None else environ
+    if cache_directory(environ) is not None:
+        environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
