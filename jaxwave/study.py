@@ -134,12 +134,13 @@ def report(rows: list[dict], folder: Path) -> dict:
 
 
 def _cost(rows) -> dict:
-    """How many pulses ``rows`` hold, on how many packings per pressure (the
-    most of any), and their summed wall time (s)."""
+    """How many pulses ``rows`` hold, on how many packings per pulse of the
+    grid (the most and the fewest of any pulse), and their summed wall time (s)."""
     members = {}
     for r in rows:
-        members.setdefault(r["column"], set()).add(r.get("member", 0))
-    return dict(n_pulses=len(rows), n_members=max(map(len, members.values()), default=0),
+        members.setdefault((r["column"], r["kind"], r["amplitude"]), set()).add(r.get("member", 0))
+    counts = [len(m) for m in members.values()] or [0]
+    return dict(n_pulses=len(rows), n_members=max(counts), n_members_fewest=min(counts),
                 pulse_seconds=float(np.nansum([r.get("seconds", np.nan) for r in rows])))
 
 
@@ -177,6 +178,8 @@ def claims_markdown(settings: dict) -> str:
         lines.append(f"| {i + 1}. {first['claim']} | " + " | ".join(cells) + " |")
     lines.append("")
     for s in labels:
-        lines.append(f"- {s}: {settings[s]['n_pulses']} pulses on {settings[s]['n_members']} packing(s) per "
-                     f"pressure, {settings[s]['pulse_seconds']:.0f} s of summed pulse wall time.")
+        most, fewest = settings[s]["n_members"], settings[s].get("n_members_fewest", settings[s]["n_members"])
+        packings = f"{most}" if fewest == most else f"{fewest}-{most}"
+        lines.append(f"- {s}: {settings[s]['n_pulses']} pulses on {packings} packing(s) per pulse of the grid, "
+                     f"{settings[s]['pulse_seconds']:.0f} s of summed pulse wall time.")
     return "\n".join(lines) + "\n"

@@ -41,8 +41,18 @@ def test_report_has_means_with_errors_weighted_fits_and_verdicts(tmp_path):
     assert written["n_pulses"] == len(member_rows()) and written["n_members"] == 2
     table = claims_markdown({"frictionless": written, "mindlin": written})
     assert table.count("\n| ") == 4 and "**holds**" in table    # a row per claim
-    assert "24 pulses on 2 packing(s) per pressure" in table
+    assert "24 pulses on 2 packing(s) per pulse of the grid" in table
     assert all(line.count(" | ") == 2 for line in table.splitlines() if line.startswith("| ")), table  # |v| escaped
+
+
+def test_a_grid_with_more_packings_for_some_pulses_says_the_fewest_and_the_most(tmp_path):
+    rows = member_rows()
+    third = [dict(r, member=2) for r in rows if r["amplitude"] == rows[0]["amplitude"]]
+    report(rows + third, tmp_path)
+    written = json.loads((tmp_path / "claims.json").read_text())
+    assert (written["n_members"], written["n_members_fewest"]) == (3, 2)
+    assert f"{len(rows) + len(third)} pulses on 2-3 packing(s) per pulse of the grid" in \
+        claims_markdown({"mindlin": written})
 
 
 def test_bad_friction_setting_is_refused_before_any_pulse(tmp_path, no_runs):
