@@ -73,7 +73,7 @@ def test_a_sweep_on_workers_equals_the_in_process_sweep(client, seed_top, in_pro
     same_rows(read_table(table), in_process)                  # the table as written, read back
     shares = capsys.readouterr().err.rsplit("by worker ", 1)[1].split("]")[0]
     assert sum(int(part.split(": ")[1]) for part in shares.split(", ")) == 4     # each worker's share, summed
-    cache = client.run(lambda: jw.compile_cache.jax.config.jax_compilation_cache_dir)
+    cache = client.run(lambda: __import__("jax").config.jax_compilation_cache_dir)   # set by jaxwave's import
     assert set(cache.values()) == {str(cache_directory())}     # the workers use the persistent cache
 
 
