@@ -19,12 +19,12 @@ its row).
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
 
 import jaxwave as jw
+from jaxwave import tables
 from jaxwave.powerlaw import fit_power_law
 from jaxwave.pulse import TOP_BINS
 from jaxwave.wavespeed import bin_centres
@@ -60,16 +60,14 @@ def read_rows(path: Path) -> dict:
     """The rows of an earlier CSV by column name (empty if there is none)."""
     if not path.is_file():
         return {}
-    with path.open() as f:
-        return {row["column"]: {k: v if k == "column" else int(float(v)) if k.startswith("bins") else float(v)
-                                for k, v in row.items() if k in FIELDS} for row in csv.DictReader(f)}
+    return {row["column"]: {k: int(row[k]) if k.startswith("bins") else row[k] for k in FIELDS}
+            for row in tables.read_table(path)}
 
 
 def write_rows(path: Path, rows: dict):
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, FIELDS)
-        writer.writeheader()
-        writer.writerows(rows[name] for name in sorted(rows, key=lambda n: (rows[n]["confining_pressure"], n)))
+    """Write ``rows`` ordered by pressure, then column name."""
+    ordered = sorted(rows.values(), key=lambda r: (r["confining_pressure"], r["column"]))
+    tables.write_rows(path, ordered, FIELDS)
 
 
 def report(rows: dict):
@@ -107,7 +105,6 @@ def main():
         rows[name] = measure(name, float(duration))
         print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[name].items()}, flush=True)
         write_rows(args.csv, rows)
-    write_rows(args.csv, rows)
     report(rows)
 
 
