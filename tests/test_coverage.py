@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from inverse import coverage, split_sigmas
-from inverse.coverage import t_interval
+from inverse.coverage import first_order_split, t_interval
 from jaxwave.ensemble import satterthwaite_dof
 
 
@@ -73,3 +73,40 @@ def test_split_sigmas_needs_two_finite_speeds_a_set():
         split_sigmas([1.0], [2.0, 3.0])
     with pytest.raises(ValueError, match="two finite"):
         split_sigmas([1.0, np.nan], [2.0, 3.0])
+
+
+def test_one_observable_and_one_parameter_reduce_to_the_speed_split():
+    rng = np.random.default_rng(2)
+    speeds = rng.normal(400, 20, 7)
+    for slope in (0.3, -250.0):            # the slope cancels
+        joint = coverage(speeds[:, None], 4, 3, slopes=[[slope]])
+        assert np.allclose(joint.sigmas[:, 0], coverage(speeds, 4, 3).sigmas, rtol=1e-12)
+        assert np.allclose(joint.dofs[:, 0], coverage(speeds, 4, 3).dofs, rtol=1e-12)
+
+
+def test_a_joint_split_by_hand():
+    # slopes diag(2, 4): each parameter steps by its own observable's offset over its slope,
+    # so its sigma is that observable's offset over the standard error of the difference
+    targets = np.array([[1.0, 10.0], [3.0, 14.0]])        # means 2, 12; se 1, 2
+    fit = np.array([[4.0, 9.0], [6.0, 11.0]])             # means 5, 10; se 1, 1
+    sigmas, dofs = coverage(np.vstack([targets, fit]), 2, 2, slopes=[[2.0, 0.0], [0.0, 4.0]]).of((0, 1), (2, 3))
+    assert sigmas == pytest.approx([3 / math.sqrt(2), 2 / math.sqrt(5)], rel=1e-12)
+    assert dofs == pytest.approx([2.0, satterthwaite_dof([4.0, 1.0], [1, 1])], rel=1e-12)
+
+
+def test_joint_t_intervals_hold_their_level_on_normal_draws():
+    # two parameters from two mixed observables (a speed-like and a share-like one),
+    # 4 + 4 packings: each parameter's 95 % Welch t interval holds about 95 % of draws
+    rng = np.random.default_rng(3)
+    slopes = np.array([[40.0, 300.0], [0.08, 0.01]])      # d (v, share) / d (ln mu, ln E)
+    draws = [np.column_stack([rng.normal(490, 25, 8), rng.normal(0.145, 0.01, 8)]) for _ in range(8000)]
+    scores = [first_order_split(v[:4], v[4:], slopes) for v in draws]
+    sigmas, dofs = (np.array([s[i] for s in scores]) for i in (0, 1))
+    inside = sigmas < t_interval(0.95, dofs)
+    assert np.mean(inside, axis=0) == pytest.approx([0.95, 0.95], abs=0.012)
+    assert np.all(np.mean(sigmas < 2, axis=0) < 0.94)    # +- 2 sigma is too narrow at these dofs
+
+
+def test_observables_need_their_slopes():
+    with pytest.raises(ValueError, match="need their slopes"):
+        coverage(np.ones((7, 2)), 2, 2)
