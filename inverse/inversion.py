@@ -19,7 +19,8 @@ and of one kind run as one ``vmap``-batched program over their amplitudes,
 sharded over the local devices like :func:`jaxwave.sweep`.
 
 The uncertainty comes from the curvature: with the residual Jacobian J in
-the unconstrained coordinates (forward mode through the simulator), the
+the unconstrained coordinates (forward mode through the simulator, or
+central differences of forward runs with ``slopes=h``), the
 covariance is s^2 (J^T J)^-1, where s is the given relative ``noise`` of the
 targets, or else estimated from the residuals when there are more residuals
 than parameters. ``std_per_percent`` reports the 1-sigma relative error of
@@ -500,12 +501,27 @@ def _parameter_dofs(jac, parts, precision) -> np.ndarray:
     return np.array([satterthwaite_dof(row, dofs) for row in shares])
 
 
-def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
+def _jacobian(residuals, z, slopes: str | float):
+    """(J (n, p), residuals (n,), variance parts (n, 4)) at ``z``: J by forward
+    mode (``slopes="forward"``), or by central differences of forward runs
+    with that step in every unconstrained coordinate (a float)."""
+    if slopes == "forward":
+        jac, (r, parts) = jax.jit(jax.jacfwd(residuals, has_aux=True))(z)
+        return np.asarray(jac), np.asarray(r), np.asarray(parts)
+    at = jax.jit(residuals)
+    r, parts = (np.asarray(x) for x in at(z)[1])
+    columns = []
+    for k in range(len(z)):
+        step = jnp.zeros_like(z).at[k].set(slopes)
+        columns.append((np.asarray(at(z + step)[0]) - np.asarray(at(z - step)[0])) / (2 * slopes))
+    return np.stack(columns, axis=1), r, parts
+
+
+def _uncertainty(residuals, z, names, initial, noise, weighted: bool, slopes: str | float = "forward"):
     """(values, std, std_per_percent, dof, free_std, residuals at z) from the curvature
-    (module docstring); ``weighted``: the residuals are over their standard
-    errors, so s = sqrt(max(1, chi2 / dof))."""
-    jac, (r, parts) = jax.jit(jax.jacfwd(residuals, has_aux=True))(z)
-    jac, r, parts = np.asarray(jac), np.asarray(r), np.asarray(parts)
+    (module docstring), with the Jacobian of :func:`_jacobian`; ``weighted``:
+    the residuals are over their standard errors, so s = sqrt(max(1, chi2 / dof))."""
+    jac, r, parts = _jacobian(residuals, z, slopes)
     precision = np.linalg.pinv(jac.T @ jac)
     dof = len(r) - len(names)
     chi2 = float(np.sum(r**2)) / dof if dof > 0 else math.nan
@@ -528,7 +544,7 @@ def _uncertainty(residuals, z, names, initial, noise, weighted: bool):
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
                     steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
                     noise: float | None = None, bins=SPEED_BINS, top: float = TOP, progress: bool = True,
-                    **pulse_options) -> InversionResult:
+                    slopes: str | float = "forward", **pulse_options) -> InversionResult:
     """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
 
     Args:
@@ -554,8 +570,20 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
       top: m, the top section of a ``speed_top`` observable
         (:func:`jaxwave.sensitivity.observables_of`); observables are timed
         by the programs' ``arrival`` as the speeds are.
+      slopes: the residuals' Jacobian behind the uncertainty: "forward"
+        (forward mode at the end point), or a step h > 0 in the unconstrained
+        coordinates (ln theta) for central differences of forward runs at
+        z +- h, the trend's slope where contacts that start or stop slipping
+        put steps in an observable that a derivative at one point does not
+        see (docs/validation.md, "Sensitivity to friction"). ``steps=0``
+        gives the uncertainty at ``initial`` alone.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
     """
+    if not (slopes == "forward" or (isinstance(slopes, (int, float)) and not isinstance(slopes, bool)
+                                    and 0 < slopes < 1)):
+        raise ValueError(f'slopes must be "forward" or a central-difference step in (0, 1), got {slopes!r}')
+    if not (isinstance(steps, int) and steps >= 0):
+        raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
     names, targets, initial = _checked(column, targets, params, initial, noise)
     start = time.perf_counter()
     residuals = _residual_fn(_conditions(targets, initial, pulse_options, bins), names, initial, bins, top)
@@ -568,6 +596,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     z, history, converged, evaluations = _minimise(loss, z, names, initial, steps, optimizer, tolerance,
                                                    gradient_tolerance, progress)
     weighted = True in _with_errors(targets)
-    values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted)
+    values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted,
+                                                               slopes)
     return InversionResult(dataclasses.replace(initial, **values), values, std, per_percent, dofs, free_std, history,
                            [h["loss"] for h in history], r, evaluations, converged, time.perf_counter() - start)

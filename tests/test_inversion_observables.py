@@ -99,3 +99,42 @@ def test_observables_with_and_without_errors_do_not_mix(closed_form):
     with pytest.raises(ValueError, match="or none"):
         invert_material("c", targets, params=("mu",), initial=Material(E0, 0.25, 2000.0, friction=0.5),
                         progress=False)
+
+
+TOOTH = 0.01     # in ln mu: the teeth of a stepped share
+
+
+class SteppedShareProgram(ClosedFormProgram):
+    """The closed form with a sawtooth in ln(rke / tke) = ln mu + 2 TOOTH frac(ln mu / TOOTH):
+    its trend has slope 1 in ln mu, its derivative at any point 3 (steps the derivative misses)."""
+
+    def bins(self, material, amplitude=None, axis_name=None):
+        bins, failed = super().bins(material, amplitude, axis_name)
+        z = jnp.log(material.friction)
+        ratio = jnp.exp(z + 2 * TOOTH * jnp.mod(z / TOOTH, 1.0))
+        return types.SimpleNamespace(**{**vars(bins), "rke": ratio * bins.tke}), failed
+
+
+def test_secant_slopes_follow_the_trend_where_forward_mode_sees_the_steps(monkeypatch):
+    monkeypatch.setattr(inversion, "differentiable_pulse", lambda *args, **kw: SteppedShareProgram())
+    mu, share_err = 0.3, 0.01
+    truth = Material(2 * E0, 0.25, 2000.0, friction=mu)
+    bins, _ = SteppedShareProgram().bins(truth)
+    share = float(jnp.sum(bins.rke) / jnp.sum(bins.tke + bins.rke))
+    observed = {"rotational_share": (share, share_err, 4), "speed_bed": (V0 * math.sqrt(2), 2.0, 4)}
+    target = [Target("closed form", "P", 1e-3, observables=observed)]
+    at = dict(params=("E", "mu"), initial=truth, steps=0, progress=False)
+    forward = invert_material("closed form", target, **at)
+    secant = invert_material("closed form", target, slopes=5 * TOOTH, **at)   # five whole teeth each side
+    # d share / d ln mu = share (1 - share) d ln(ratio) / d ln mu: 3 pointwise, 1 along the trend
+    trend = share_err / (share * (1 - share))
+    assert secant.free_std["friction"] == pytest.approx(trend, rel=1e-3)     # central differences: O(h^2)
+    assert forward.free_std["friction"] == pytest.approx(trend / 3, rel=1e-6)
+    assert secant.free_std["youngs_modulus"] == pytest.approx(forward.free_std["youngs_modulus"], rel=1e-3)
+
+
+@pytest.mark.parametrize("slopes", [0.0, 1.5, "backward", True])
+def test_slopes_must_be_forward_or_a_step(closed_form, slopes):
+    with pytest.raises(ValueError, match="slopes must be"):
+        invert_material("closed form", [Target("closed form", "P", 1e-3, observables={"rotational_share": 0.1})],
+                        params=("mu",), initial=Material(E0, 0.25, 2000.0, friction=0.5), slopes=slopes)
