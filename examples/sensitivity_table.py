@@ -1,18 +1,22 @@
-"""The sensitivity table of docs/validation.md for one pulse: each
-observable of ``jaxwave.sensitivity.OBSERVABLES``, its derivatives in ln mu
-and ln E by forward mode on packing #0, its packing-to-packing sd over the
-first ``--members`` packings, and the packings needed for +-20 % on mu.
+"""The sensitivity table of docs/validation.md over a design of pulses: for
+each (pressure, kind, amplitude), each observable of
+``jaxwave.sensitivity.OBSERVABLES``, its derivatives in ln mu and ln E by
+forward mode on packing #0, its packing-to-packing sd over the first
+``--members`` packings, and the packings needed for +-20 % on mu.
 
-    python examples/sensitivity_table.py --column seed-1000Pa --members 3 --depth 0.25 \
-        --kind P --amplitude 1e-3 --duration 1.5e-3 [--out table.md]
+    python examples/sensitivity_table.py --columns seed-1000Pa --members 3 --depth 0.3 \
+        --kinds P,S --amplitudes 1e-4,1e-3,5e-3 --duration 1.5e-3 [--csv rows.csv] [--out table.md]
 
 ``--depth`` (m) runs on the top of each packing lowered onto the wall
-(:func:`jaxwave.column.top_of`), a small scale; leave it out for the whole bed.
+(:func:`jaxwave.column.top_of`), a small scale; leave it out for the whole
+bed. ``--csv`` is appended to as each pulse finishes, and a rerun skips the
+pulses it holds.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 from pathlib import Path
 
@@ -20,33 +24,73 @@ import jaxwave as jw
 from jaxwave.column import top_of
 from jaxwave.sensitivity import sensitivity, sensitivity_markdown, sensitivity_rows, spread
 
+FIELDS = ("pulse", "observable", "value", "d_ln_mu", "d_ln_e", "sd", "packings", "tolerance")
+
+
+def pulse_rows(columns, kind, amplitude, label, args) -> list[dict]:
+    """The table rows of one pulse on the packings ``columns``."""
+    material = dataclasses.replace(columns[0].material, friction=args.friction)
+    options = dict(duration=args.duration, n_bins=args.n_bins)
+    derivatives = sensitivity(columns[0], kind, amplitude, material=material, top=args.top, **options)
+    spreads = spread(columns, kind, amplitude, material=material, top=args.top, **options)
+    return sensitivity_rows(label, derivatives, spreads)
+
+
+def done_labels(path: Path | None) -> dict:
+    """{pulse label: its rows} already in the CSV at ``path``."""
+    if path is None or not path.exists():
+        return {}
+    rows = {}
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            typed = {k: (v if k in ("pulse", "observable") else float(v)) for k, v in row.items()}
+            rows.setdefault(row["pulse"], []).append(typed)
+    return rows
+
+
+def append(path: Path | None, rows: list[dict]) -> None:
+    """Append ``rows`` to the CSV at ``path`` (header first when new), flushed."""
+    if path is None:
+        return
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--column", default="seed-1000Pa", help="a shipped ensemble's name")
+    parser.add_argument("--columns", default="seed-1000Pa", help="shipped ensembles' names, comma-separated")
     parser.add_argument("--members", type=int, default=3, help="packings for the sd (>= 2)")
     parser.add_argument("--depth", type=float, default=None, help="m: the top of each packing only")
-    parser.add_argument("--kind", choices=("P", "S"), default="P")
-    parser.add_argument("--amplitude", type=float, default=1e-3, help="m")
+    parser.add_argument("--kinds", default="P", help="comma-separated")
+    parser.add_argument("--amplitudes", default="1e-3", help="m, comma-separated")
     parser.add_argument("--duration", type=float, default=1.5e-3, help="s")
     parser.add_argument("--n-bins", type=int, default=10)
     parser.add_argument("--friction", type=float, default=0.5)
     parser.add_argument("--top", type=float, default=0.3, help="m: the top section of speed_top")
+    parser.add_argument("--csv", type=Path, default=None, help="append each pulse's rows here (resumes)")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
     args = parser.parse_args()
-    columns = jw.load_ensemble(args.column, args.members)
-    if args.depth is not None:
-        columns = [top_of(c, args.depth) for c in columns]
-    material = dataclasses.replace(columns[0].material, friction=args.friction)
-    options = dict(duration=args.duration, n_bins=args.n_bins)
-    derivatives = sensitivity(columns[0], args.kind, args.amplitude, material=material, top=args.top, **options)
-    spreads = spread(columns, args.kind, args.amplitude, material=material, top=args.top, **options)
-    where = f"top {args.depth:g} m of " if args.depth is not None else ""
-    label = f"{args.kind} {args.amplitude * 1e3:g} mm, {where}{args.column}"
-    table = sensitivity_markdown(sensitivity_rows(label, derivatives, spreads))
-    print(table)
+    done = done_labels(args.csv)
+    table = []
+    for name in args.columns.split(","):
+        columns = jw.load_ensemble(name, args.members)
+        if args.depth is not None:
+            columns = [top_of(c, args.depth) for c in columns]
+        for kind in args.kinds.split(","):
+            for amplitude in (float(a) for a in args.amplitudes.split(",")):
+                where = f"top {args.depth:g} m of " if args.depth is not None else ""
+                label = f"{kind} {amplitude * 1e3:g} mm, {where}{name}"
+                rows = done.get(label) or pulse_rows(columns, kind, amplitude, label, args)
+                if label not in done:
+                    append(args.csv, rows)
+                table += rows
+                print(sensitivity_markdown(rows), flush=True)
     if args.out:
-        args.out.write_text(table)
+        args.out.write_text(sensitivity_markdown(table))
 
 
 if __name__ == "__main__":
