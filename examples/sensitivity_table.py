@@ -9,18 +9,18 @@ forward mode on packing #0, its packing-to-packing sd over the first
 
 ``--depth`` (m) runs on the top of each packing lowered onto the wall
 (:func:`jaxwave.column.top_of`), a small scale; leave it out for the whole
-bed. ``--csv`` is appended to as each pulse finishes, and a rerun skips the
-pulses it holds.
+bed. ``--csv`` is rewritten, in one step, with every pulse it holds as each
+new pulse finishes, and a rerun skips the pulses it holds.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 from pathlib import Path
 
 import jaxwave as jw
+from jaxwave import tables
 from jaxwave.column import top_of
 from jaxwave.sensitivity import sensitivity, sensitivity_markdown, sensitivity_rows, spread
 
@@ -38,26 +38,10 @@ def pulse_rows(columns, kind, amplitude, label, args) -> list[dict]:
 
 def done_labels(path: Path | None) -> dict:
     """{pulse label: its rows} already in the CSV at ``path``."""
-    if path is None or not path.exists():
-        return {}
     rows = {}
-    with path.open() as f:
-        for row in csv.DictReader(f):
-            typed = {k: (v if k in ("pulse", "observable") else float(v)) for k, v in row.items()}
-            rows.setdefault(row["pulse"], []).append(typed)
+    for row in tables.read_table(path) if path is not None and path.exists() else []:
+        rows.setdefault(row["pulse"], []).append(row)
     return rows
-
-
-def append(path: Path | None, rows: list[dict]) -> None:
-    """Append ``rows`` to the CSV at ``path`` (header first when new), flushed."""
-    if path is None:
-        return
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, FIELDS)
-        if new:
-            writer.writeheader()
-        writer.writerows(rows)
 
 
 def main():
@@ -71,7 +55,7 @@ def main():
     parser.add_argument("--n-bins", type=int, default=10)
     parser.add_argument("--friction", type=float, default=0.5)
     parser.add_argument("--top", type=float, default=0.3, help="m: the top section of speed_top")
-    parser.add_argument("--csv", type=Path, default=None, help="append each pulse's rows here (resumes)")
+    parser.add_argument("--csv", type=Path, default=None, help="rows, rewritten as each pulse finishes (resumes)")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
     args = parser.parse_args()
     done = done_labels(args.csv)
@@ -85,9 +69,10 @@ def main():
                 where = f"top {args.depth:g} m of " if args.depth is not None else ""
                 label = f"{kind} {amplitude * 1e3:g} mm, {where}{name}"
                 rows = done.get(label) or pulse_rows(columns, kind, amplitude, label, args)
-                if label not in done:
-                    append(args.csv, rows)
                 table += rows
+                if args.csv is not None and label not in done:
+                    done[label] = rows          # the file keeps every pulse it held, and gains this one
+                    tables.write_rows(args.csv, [r for held in done.values() for r in held], FIELDS)
                 print(sensitivity_markdown(rows), flush=True)
     if args.out:
         args.out.write_text(sensitivity_markdown(table))
