@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from .tables import row_key
+
 # The per-pulse measurements an ensemble reports as mean +- standard error.
 QUANTITIES = ("wave_speed", "wave_speed_fit", "speed_below_top", "bins_below_top", "vy_over_vx", "induced_pressure",
               "induced_pressure_piston", "stable_pressure")
@@ -105,10 +107,13 @@ def ensemble_rows(rows: list[dict], keys) -> list[dict]:
     """Per-member table rows grouped by the values of ``keys`` (e.g. column,
     kind, amplitude and every setting but the member): one row per group with
     those keys, ``n_members``, ``confining_pressure`` and each quantity's
-    mean, ``<q>_error`` and ``<q>_n``; groups in first-seen order."""
+    mean, ``<q>_error`` and ``<q>_n``; groups in first-seen order. Keys
+    compare as a table compares them (:func:`jaxwave.tables.row_key`:
+    numbers as numbers), so rows read back from a table and rows just
+    computed (1.0 and 1, 0.001 and 1e-3) fall in one group."""
     groups: dict = {}
     for row in rows:
-        groups.setdefault(tuple(str(row.get(k)) for k in keys), []).append(row)
+        groups.setdefault(row_key(row, keys), []).append(row)
     out = []
     for members in groups.values():
         row = {k: members[0].get(k) for k in keys}

@@ -8,7 +8,7 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column
-from jaxwave.ensemble import mean_and_error
+from jaxwave.ensemble import ensemble_rows, mean_and_error
 from jaxwave.sweep import ensemble_table, read_table
 
 # the pulse of tests/test_differentiable.py on columns of its structure (one compiled engine)
@@ -29,6 +29,18 @@ def test_mean_and_error_are_numpys_over_the_finite_values():
     assert n == 4 and mean == pytest.approx(finite.mean(), rel=1e-15)
     assert error == pytest.approx(np.std(finite, ddof=1) / 2.0, rel=1e-15)
     assert math.isnan(mean_and_error([3.0, np.nan])[1]) and mean_and_error([np.nan])[2] == 0
+
+
+def test_rows_group_by_their_settings_compared_as_numbers():
+    """A row read back from a table (floats) and one just computed (ints,
+    another spelling of the amplitude) are one pulse; another setting is not."""
+    read = dict(column="c", kind="P", amplitude=0.001, n_periods=1.0, record_every=4.0, speed_below_top=100.0)
+    fresh = dict(column="c", kind="P", amplitude=1e-3, n_periods=1, record_every=4, speed_below_top=110.0)
+    other = dict(fresh, record_every=2)
+    keys = ("column", "kind", "amplitude", "n_periods", "record_every")
+    one, two = ensemble_rows([read, fresh, other], keys)
+    assert one["n_members"] == 2 and one["speed_below_top"] == pytest.approx(105.0)
+    assert two["n_members"] == 1 and two["speed_below_top"] == 110.0
 
 
 def test_ensemble_pulse_is_its_members_pulses_with_their_statistics(members):
@@ -73,5 +85,7 @@ def test_sweep_of_an_ensemble_has_a_row_per_member_and_resumes_by_member(members
     (mean,) = ensemble_table(read_table(table))
     speeds = np.array([r["wave_speed_fit"] for r in rows])
     assert mean["n_members"] == 3 and mean["wave_speed_fit_n"] == 3
+    (resumed,) = ensemble_table(rows)     # two rows read back from the table and one just computed: one group
+    assert resumed["n_members"] == 3 and resumed["wave_speed_fit"] == mean["wave_speed_fit"]
     assert mean["wave_speed_fit"] == pytest.approx(speeds.mean(), rel=1e-14)
     assert mean["wave_speed_fit_error"] == pytest.approx(np.std(speeds, ddof=1) / math.sqrt(3), rel=1e-12)
