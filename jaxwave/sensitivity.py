@@ -118,20 +118,48 @@ def sensitivity(column, kind: str, amplitude: float, *, material: Material, top:
     return {name: (float(v), float(a), float(b)) for name, v, a, b in zip(OBSERVABLES, values, d_mu, d_e)}
 
 
+def _observed(column, kind: str, amplitude: float, material: Material, top: float, method: str,
+              **pulse_options) -> np.ndarray:
+    """(len(OBSERVABLES),) the observables of one forward run of ``jaxwave.pulse``."""
+    from .pulse import pulse
+    res = pulse(column, kind, amplitude, material=material, progress=False, **pulse_options)
+    return np.asarray(observables_of(res.bins, res.arrival_times(method), res.bed_height, top))
+
+
 def spread(columns, kind: str, amplitude: float, *, material: Material, top: float = TOP, method: str = "soft",
            **pulse_options) -> dict:
     """{observable: (mean, sd)} over the packings ``columns`` (forward
     runs of ``jaxwave.pulse``, timed by ``method``: "soft" and "momentum"
     time as :func:`sensitivity`'s arrivals of the same names; sd with ddof 1)."""
-    from .pulse import pulse
     if len(columns) < 2:
         raise ValueError(f"a spread needs at least 2 packings, got {len(columns)}")
-    values = []
-    for column in columns:
-        res = pulse(column, kind, amplitude, material=material, progress=False, **pulse_options)
-        values.append(np.asarray(observables_of(res.bins, res.arrival_times(method), res.bed_height, top)))
-    values = np.stack(values)
+    values = np.stack([_observed(c, kind, amplitude, material, top, method, **pulse_options) for c in columns])
     return {name: (float(np.mean(v)), float(np.std(v, ddof=1))) for name, v in zip(OBSERVABLES, values.T)}
+
+
+def central_differences(column, kind: str, amplitude: float, *, material: Material, step: float = 0.05,
+                        top: float = TOP, method: str = "soft", **pulse_options) -> dict:
+    """{observable: (d obs / d ln mu, d obs / d ln E)} by central differences
+    of four forward runs, at mu e^(+-step) and E e^(+-step), timed as
+    :func:`spread`. Where contacts start or stop slipping as mu changes, the
+    observable moves in small steps that a point derivative (forward mode)
+    does not see; a difference over ``step`` gives the trend's slope."""
+    if not 0 < step < 1:
+        raise ValueError(f"step must be in (0, 1) (in ln mu and ln E), got {step}")
+    if not material.frictional or not float(material.friction) > 0:
+        raise ValueError(f"material.friction must be > 0 (a frictional material: derivatives in ln mu), "
+                         f"got {material.friction}")
+
+    def slope(field):
+        up, down = (dataclasses.replace(material, **{field: getattr(material, field) * math.exp(sign * step)})
+                    for sign in (1, -1))
+        high = _observed(column, kind, amplitude, up, top, method, **pulse_options)
+        low = _observed(column, kind, amplitude, down, top, method, **pulse_options)
+        with np.errstate(invalid="ignore"):             # inf - inf (v_y / v_x where no grain moves sideways)
+            return (high - low) / (2 * step)
+
+    d_mu, d_e = slope("friction"), slope("youngs_modulus")
+    return {name: (float(a), float(b)) for name, a, b in zip(OBSERVABLES, d_mu, d_e)}
 
 
 def packings_needed(slope: float, sd: float, tolerance: float = 0.2, z: float = Z95) -> float:
@@ -146,25 +174,32 @@ def packings_needed(slope: float, sd: float, tolerance: float = 0.2, z: float = 
     return float(max(1, math.ceil((z * sd / (abs(slope) * math.log1p(tolerance))) ** 2)))
 
 
-def sensitivity_rows(label: str, derivatives: dict, spreads: dict, tolerance: float = 0.2) -> list[dict]:
+def sensitivity_rows(label: str, derivatives: dict, spreads: dict, tolerance: float = 0.2,
+                     differences: dict | None = None) -> list[dict]:
     """One table row per observable of one pulse (``label``, e.g. "P 1 mm
-    1 kPa"): value, d/d ln mu, d/d ln E, packing sd and packings needed."""
+    1 kPa"): value, d/d ln mu and d/d ln E by forward mode (``derivatives``,
+    from :func:`sensitivity`) and by central differences (``differences``,
+    from :func:`central_differences`; NaN without), packing sd and packings
+    needed, from the central difference where there is one."""
     rows = []
     for name in OBSERVABLES:
         value, d_mu, d_e = derivatives[name]
+        cd_mu, cd_e = differences[name] if differences is not None else (math.nan, math.nan)
         sd = spreads[name][1]
-        rows.append(dict(pulse=label, observable=name, value=value, d_ln_mu=d_mu, d_ln_e=d_e, sd=sd,
-                         packings=packings_needed(d_mu, sd, tolerance), tolerance=tolerance))
+        rows.append(dict(pulse=label, observable=name, value=value, d_ln_mu=d_mu, d_ln_e=d_e,
+                         d_ln_mu_cd=cd_mu, d_ln_e_cd=cd_e, sd=sd, tolerance=tolerance,
+                         packings=packings_needed(d_mu if differences is None else cd_mu, sd, tolerance)))
     return rows
 
 
 def sensitivity_markdown(rows: list[dict]) -> str:
     """The rows of :func:`sensitivity_rows` as a Markdown table."""
     tolerance = rows[0]["tolerance"] if rows else 0.2
-    lines = [f"| pulse | observable | value | d/d ln μ | d/d ln E | packing sd | packings for ±{tolerance:.0%} on μ |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| pulse | observable | value | d/d ln μ: forward mode | central difference | d/d ln E: forward mode | "
+             f"central difference | packing sd | packings for ±{tolerance:.0%} on μ |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         n = "∞" if not np.isfinite(r["packings"]) else f"{r['packings']:.0f}"
-        lines.append(f"| {r['pulse']} | {r['observable']} | {r['value']:.4g} | {r['d_ln_mu']:.3g} | "
-                     f"{r['d_ln_e']:.3g} | {r['sd']:.3g} | {n} |")
+        cells = [r[k] for k in ("value", "d_ln_mu", "d_ln_mu_cd", "d_ln_e", "d_ln_e_cd", "sd")]
+        cells = ["—" if not np.isfinite(float(c)) else (f"{c:.4g}" if i == 0 else f"{c:.3g}") for i, c in enumerate(cells)]
+        lines.append(f"| {r['pulse']} | {r['observable']} | " + " | ".join(cells) + f" | {n} |")
     return "\n".join(lines) + "\n"

@@ -8,8 +8,8 @@ import pytest
 from jaxwave.column import chain_column
 from jaxwave.engine.observers import Bins
 from jaxwave.material import Material
-from jaxwave.sensitivity import (OBSERVABLES, observables_of, packings_needed, sensitivity, sensitivity_markdown,
-                                 sensitivity_rows)
+from jaxwave.sensitivity import (OBSERVABLES, central_differences, observables_of, packings_needed, sensitivity,
+                                 sensitivity_markdown, sensitivity_rows)
 
 
 def hand_built(n_bins=10, n_records=50, height=1.0, speed=200.0, decay=2.0):
@@ -56,13 +56,24 @@ def test_packings_needed_for_an_interval_on_mu():
     rows = sensitivity_rows("P 1 mm 1 kPa", {k: (1.0, 0.5, 0.2) for k in OBSERVABLES},
                             {k: (1.0, 0.05) for k in OBSERVABLES})
     table = sensitivity_markdown(rows)
-    assert table.count("\n") == 2 + len(OBSERVABLES) and "| P 1 mm 1 kPa | speed_bed | 1 | 0.5 | 0.2 | 0.05 | 2 |" in table
+    assert table.count("\n") == 2 + len(OBSERVABLES)
+    assert "| P 1 mm 1 kPa | speed_bed | 1 | 0.5 | — | 0.2 | — | 0.05 | 2 |" in table
+    # with central differences, the packings needed follow their slope (0.05: sd / slope = 1 -> 77)
+    rows = sensitivity_rows("P 1 mm 1 kPa", {k: (1.0, 0.5, 0.2) for k in OBSERVABLES},
+                            {k: (1.0, 0.05) for k in OBSERVABLES}, differences={k: (0.05, 0.3) for k in OBSERVABLES})
+    assert rows[0]["packings"] == math.ceil((1.959963984540054 / math.log(1.2)) ** 2)
+    assert "| P 1 mm 1 kPa | speed_bed | 1 | 0.5 | 0.05 | 0.2 | 0.3 | 0.05 | 116 |" in sensitivity_markdown(rows)
 
 
 def test_sensitivity_needs_a_frictional_material(no_runs):
     chains = chain_column(1000.0, n_layers=12)
     with pytest.raises(ValueError, match="material.friction must be > 0"):
         sensitivity(chains, "P", 1e-5, material=chains.material)
+    with pytest.raises(ValueError, match="material.friction must be > 0"):
+        central_differences(chains, "P", 1e-5, material=chains.material)
+    frictional = Material(2.1e10, 0.25, 3200.0, friction=0.5)
+    with pytest.raises(ValueError, match=r"step must be in \(0, 1\)"):
+        central_differences(chains, "P", 1e-5, material=frictional, step=0.0)
 
 
 @pytest.mark.slow
@@ -74,9 +85,6 @@ def test_aligned_frictional_chains_do_not_feel_friction_and_their_speed_scales_a
     # the forward-mode slope is that of a central difference of forward runs
     # (a step of 1e-4 in ln E: each lobe's vertex is smooth only while it
     # stays on its record, and at 1e-8 m the positions' rounding is small).
-    import dataclasses
-
-    import jaxwave as jw
     chains = chain_column(1000.0, n_layers=60)
     material = Material(2.1e10, 0.25, 3200.0, friction=0.5)
     # 6 ms: the last bin reached (bin 4) arrives 0.1 ms before the last 5 % of the record
@@ -88,10 +96,6 @@ def test_aligned_frictional_chains_do_not_feel_friction_and_their_speed_scales_a
     speed, _, d_e = found["speed_bed"]
     assert d_e / speed == pytest.approx(0.5, rel=0.05)
     assert found["rotational_share"][0] == pytest.approx(0.0, abs=1e-12)
-    h, speeds = 1e-4, []
-    for factor in (np.exp(h), np.exp(-h)):
-        stiffer = dataclasses.replace(material, youngs_modulus=material.youngs_modulus * factor)
-        res = jw.pulse(chains, "P", 1e-8, material=stiffer, method="momentum", progress=False, **options)
-        assert np.isfinite(res.arrival_times()).sum() == 17              # bins 4-20, either side
-        speeds.append(float(observables_of(res.bins, res.arrival_times(), res.bed_height)[0]))
-    assert d_e == pytest.approx((speeds[0] - speeds[1]) / (2 * h), rel=1e-3)
+    differences = central_differences(chains, "P", 1e-8, material=material, step=1e-4, method="momentum", **options)
+    assert abs(differences["speed_bed"][0]) <= 1e-9 * abs(d_e)          # mu changes nothing
+    assert d_e == pytest.approx(differences["speed_bed"][1], rel=1e-3)
