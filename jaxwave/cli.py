@@ -376,8 +376,9 @@ def _add_study(sub):
                      help="the first N packings of each pressure (default: all shipped)")
     stu.add_argument("--duration", type=positive(float), default=None,
                      help="s, for every pulse (default: per amplitude, jaxwave.study.DURATIONS)")
-    stu.add_argument("--weak-method", choices=PULSE_METHODS, default=None,
-                     help="how the control-subtracted weak pulses are timed (e.g. momentum; default: peak KE)")
+    stu.add_argument("--weak-method", choices=PULSE_METHODS, default="momentum",
+                     help="how the control-subtracted weak pulses are timed (default: momentum, their coherent "
+                          "motion; peak: the largest KE of their difference motion)")
     _cluster_options(stu)
     stu.set_defaults(handler=_study, interrupted=lambda args: _table_kept(args.out / "<setting>" / "sweep.csv"))
 

@@ -49,16 +49,17 @@ DURATIONS = {1e-5: 16e-3, 5e-5: 16e-3, 1e-4: 16e-3, 5e-4: 12e-3, 1e-3: 10e-3, 2e
 LONGEST = max(DURATIONS.values())   # s: an amplitude not in DURATIONS
 SUBTRACTED = (1e-5, 5e-5)   # m: amplitudes measured as v - v_control
 SPEED = "speed_below_top"
+WEAK_METHOD = "momentum"     # the subtracted amplitudes timed by their coherent motion (docs/design.md)
 
 
 def study(out, *, pressures=PRESSURES, amplitudes=AMPLITUDES, kinds=("P", "S"), frictions=tuple(FRICTIONS),
           ensemble: bool | int = True, duration: float | None = None, subtracted=SUBTRACTED,
-          weak_method: str | None = None, progress: bool = True, client=None, **pulse_options) -> dict:
+          weak_method: str | None = WEAK_METHOD, progress: bool = True, client=None, **pulse_options) -> dict:
     """Run (or resume) the study into the folder ``out``; returns
     {setting: {"claims", "fits", "rows", "means"}}. ``duration`` (s), if
     given, replaces the per-amplitude ``DURATIONS``; the ``subtracted``
     amplitudes (m) run with ``subtract_control`` and are timed by
-    ``weak_method`` (e.g. "momentum"; default: the pulses' ``method``);
+    ``weak_method`` (``WEAK_METHOD``; None: the pulses' ``method``);
     with a ``distributed.Client``, every pulse is a task on its cluster
     (:func:`jaxwave.sweep`). Every argument is checked (and ``out`` made
     writable) before the first pulse runs."""

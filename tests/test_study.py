@@ -97,7 +97,8 @@ def test_weak_method_times_only_the_control_subtracted_amplitudes(tmp_path, monk
         return []
     monkeypatch.setattr(importlib.import_module("jaxwave.sweep"), "sweep", record)
     monkeypatch.setattr(importlib.import_module("jaxwave.study"), "report", lambda rows, folder: {})
-    study(tmp_path, amplitudes=(1e-5, 1e-3), frictions=("frictionless",), weak_method="momentum", progress=False)
-    assert calls == [((1e-5,), True, "momentum"), ((1e-3,), False, None)]
+    study(tmp_path, amplitudes=(1e-5, 1e-3), frictions=("frictionless",), progress=False)   # the default
+    study(tmp_path, amplitudes=(1e-5, 1e-3), frictions=("frictionless",), weak_method=None, progress=False)
+    assert calls == [((1e-5,), True, "momentum"), ((1e-3,), False, None), ((1e-5,), True, None), ((1e-3,), False, None)]
     with pytest.raises(ValueError, match=r"weak_method must be one of \('peak', 'soft', 'rise', 'momentum'\)"):
         study(tmp_path, frictions=("frictionless",), weak_method="front", progress=False)
