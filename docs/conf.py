@@ -10,7 +10,8 @@ release = jaxwave.__version__
 
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.mathjax"]
 source_suffix = {".md": "markdown"}
-exclude_patterns = ["_build", "**/*.csv", "results/*.md", "results/sensitivity/*.md"]   # results/claims.md: included by study.md; the sensitivity tables are data
+# results/claims.md is included by study.md; the sensitivity tables are data
+exclude_patterns = ["_build", "**/*.csv", "results/*.md", "results/sensitivity/*.md"]
 myst_enable_extensions = ["dollarmath", "colon_fence"]
 myst_heading_anchors = 3
 

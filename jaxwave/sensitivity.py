@@ -94,6 +94,13 @@ def observables_of(bins, arrivals, bed_height: float, top: float = TOP):
                       _induced_pressure(jnp.asarray(bins.stress), reached)])
 
 
+def _check_frictional(material: Material) -> None:
+    """Raise unless ``material`` is frictional with mu > 0 (slopes in ln mu need one)."""
+    if not material.frictional or not float(material.friction) > 0:
+        raise ValueError(f"material.friction must be > 0 (a frictional material: derivatives in ln mu), "
+                         f"got {material.friction}")
+
+
 def sensitivity(column, kind: str, amplitude: float, *, material: Material, top: float = TOP, arrival: str = "soft",
                 **pulse_options) -> dict:
     """{observable: (value, d obs / d ln mu, d obs / d ln E)} of the pulse
@@ -102,9 +109,7 @@ def sensitivity(column, kind: str, amplitude: float, *, material: Material, top:
     ``arrival`` as :func:`jaxwave.differentiable.differentiable_pulse`.
     NaN where the traced run failed."""
     from .differentiable import differentiable_pulse
-    if not material.frictional or not float(material.friction) > 0:
-        raise ValueError(f"material.friction must be > 0 (a frictional material: derivatives in ln mu), "
-                         f"got {material.friction}")
+    _check_frictional(material)
     program = differentiable_pulse(column, kind, amplitude, material=material, arrival=arrival, **pulse_options)
     height = program.reference.bed_height
 
@@ -148,9 +153,7 @@ def central_differences(column, kind: str, amplitude: float, *, material: Materi
     does not see; a difference over ``step`` gives the trend's slope."""
     if not 0 < step < 1:
         raise ValueError(f"step must be in (0, 1) (in ln mu and ln E), got {step}")
-    if not material.frictional or not float(material.friction) > 0:
-        raise ValueError(f"material.friction must be > 0 (a frictional material: derivatives in ln mu), "
-                         f"got {material.friction}")
+    _check_frictional(material)
 
     def slope(field):
         up, down = (dataclasses.replace(material, **{field: getattr(material, field) * math.exp(sign * step)})
@@ -198,10 +201,12 @@ def sensitivity_markdown(rows: list[dict]) -> str:
     """The rows of :func:`sensitivity_rows` as a Markdown table."""
     tolerance = rows[0]["tolerance"] if rows else 0.2
     lines = ["| pulse | observable | value | d/d ln μ: forward mode | central difference | d/d ln E: forward mode | "
-             f"central difference | packing sd | packings for ±{tolerance:.0%} on μ |", "|---|---|---|---|---|---|---|---|---|"]
+             f"central difference | packing sd | packings for ±{tolerance:.0%} on μ |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         n = "∞" if not np.isfinite(r["packings"]) else f"{r['packings']:.0f}"
         cells = [r[k] for k in ("value", "d_ln_mu", "d_ln_mu_cd", "d_ln_e", "d_ln_e_cd", "sd")]
-        cells = ["—" if not np.isfinite(float(c)) else (f"{c:.4g}" if i == 0 else f"{c:.3g}") for i, c in enumerate(cells)]
+        cells = ["—" if not np.isfinite(float(c)) else (f"{c:.4g}" if i == 0 else f"{c:.3g}")
+                 for i, c in enumerate(cells)]
         lines.append(f"| {r['pulse']} | {r['observable']} | " + " | ".join(cells) + f" | {n} |")
     return "\n".join(lines) + "\n"

@@ -58,7 +58,7 @@ def test_packings_needed_for_an_interval_on_mu():
     table = sensitivity_markdown(rows)
     assert table.count("\n") == 2 + len(OBSERVABLES)
     assert "| P 1 mm 1 kPa | speed_bed | 1 | 0.5 | — | 0.2 | — | 0.05 | 2 |" in table
-    # with central differences, the packings needed follow their slope (0.05: sd / slope = 1 -> 77)
+    # with central differences, the packings needed follow their slope (0.05: sd / slope = 1 -> 116)
     rows = sensitivity_rows("P 1 mm 1 kPa", {k: (1.0, 0.5, 0.2) for k in OBSERVABLES},
                             {k: (1.0, 0.05) for k in OBSERVABLES}, differences={k: (0.05, 0.3) for k in OBSERVABLES})
     assert rows[0]["packings"] == math.ceil((1.959963984540054 / math.log(1.2)) ** 2)
