@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from ..material import Material, effective_modulus
-from . import vec
+from . import native, vec
 from .contact_law import Contact, hertz_energy, mindlin_force, normal_force
 from .layout import Layout, Particles, Terms, member_inverse_mass
 from .space import column_space, minimum_image
@@ -352,8 +352,11 @@ def contact_forces_fn(terms: Terms, dt: float, lateral_width: float | None) -> C
     """``contacts(material, inputs, radius, mass, member_inverse_mass,
     with_energy) -> Contacts`` for scenes of ``terms`` (:func:`contact_forces`)."""
     kernel = KernelShape(terms, float(dt), lateral_width)
+    compiled = native.contact_forces_fn(contact_forces) if native.available() else None
 
     def contacts(material, inputs: ContactInputs, radius, mass, member_inverse_mass, with_energy: bool):
+        if compiled is not None:
+            return Contacts(*compiled(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy))
         return contact_forces(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
 
     return contacts

@@ -1,0 +1,171 @@
+"""The grain-row contact kernel compiled for the CPU, as an XLA custom call.
+
+``grain_rows.cc`` evaluates what :func:`jaxwave.engine.forces._grain_rows`
+does (every grain's row of partner slots, each pair from both sides, each
+side keeping its own Mindlin history) in one pass per row that skips the
+slots that do not touch, split over XLA's intra-op threads. Its
+derivatives are the XLA kernel's: :func:`rows_fn` wraps it in a
+``jax.custom_jvp`` whose rule runs the XLA kernel's JVP, so forward and
+reverse mode see the same derivatives as before, and the primal values
+stay the custom call's.
+
+The source is compiled on first use with the machine's C++ compiler
+against the running jaxlib's FFI headers and kept in the cache directory
+(:func:`jaxwave.compile_cache.cache_directory`, else a temporary one), keyed
+by the source, the compiler command and the jaxlib version.
+``JAXWAVE_KERNEL=xla`` keeps the XLA kernel; so does a machine without a
+compiler (with a warning) and any backend but the CPU.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from ...compile_cache import cache_directory
+from ...material import effective_modulus, effective_shear_modulus
+
+SOURCE = Path(__file__).with_name("contacts.cc")
+TARGET = "jaxwave_contacts"
+DAMPING_CODES = {None: 0, "viscoelastic": 1, "tsuji": 2, "coeff_restitution": 3}
+KERNELS = ("native", "xla")
+
+
+def requested_kernel(environ=None) -> str:
+    """The kernel ``JAXWAVE_KERNEL`` asks for: "native" (the default) or "xla"."""
+    environ = os.environ if environ is None else environ
+    kernel = environ.get("JAXWAVE_KERNEL", "native").strip().lower()
+    if kernel not in KERNELS:
+        raise ValueError(f"JAXWAVE_KERNEL must be one of {KERNELS}, got {kernel!r}")
+    return kernel
+
+
+def _compile_command(compiler: str, output: Path) -> list[str]:
+    return [compiler, "-O3", "-fno-math-errno", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}", str(SOURCE),
+            "-o", str(output)]
+
+
+def library_file(compiler: str) -> Path:
+    """Where the compiled kernel for ``compiler`` lives (a name that changes with the
+    source, the command and the jaxlib version)."""
+    import jaxlib
+    key = hashlib.sha256()
+    key.update(SOURCE.read_bytes())
+    key.update(" ".join(_compile_command(compiler, Path("out"))).encode())
+    key.update(f"{jaxlib.__version__} {platform.machine()} {platform.system()}".encode())
+    base = cache_directory() or Path(tempfile.gettempdir()) / f"jaxwave-{os.getuid()}"
+    return base / "native" / f"contacts-{key.hexdigest()[:16]}.so"
+
+
+def _build(compiler: str) -> Path:
+    target = library_file(compiler)
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_suffix(f".{os.getpid()}.partial")
+    subprocess.run(_compile_command(compiler, partial), check=True, capture_output=True, text=True)
+    os.replace(partial, target)   # another process may have built it too: the same bytes
+    return target
+
+
+@functools.cache
+def available() -> bool:
+    """Whether the compiled kernel is in use in this process: asked for, a CPU
+    backend, and compiled and registered (built once per machine)."""
+    if requested_kernel() != "native" or jax.default_backend() != "cpu":
+        return False
+    compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+    try:
+        if compiler is None:
+            raise FileNotFoundError("no C++ compiler (c++, g++ or $CXX) on PATH")
+        library = ctypes.CDLL(str(_build(compiler)))
+    except (OSError, subprocess.CalledProcessError) as error:
+        detail = getattr(error, "stderr", None) or error
+        warnings.warn(f"jaxwave: the compiled contact kernel is unavailable ({detail}); using the XLA kernel",
+                      RuntimeWarning, stacklevel=2)
+        return False
+    jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(library.JaxwaveContacts), platform="cpu")
+    return True
+
+
+def _params(material, kernel, dtype):
+    """(7,) e_eff, g_eff, mu, damping coefficient, x_gamma_t, dt, L (0: not periodic)."""
+    values = (effective_modulus(material), effective_shear_modulus(material), material.friction,
+              material.damping_coefficient, material.tangential_damping, kernel.dt, kernel.lateral_width or 0.0)
+    return jnp.stack([jnp.asarray(v, dtype) for v in values])
+
+
+def _shapes(terms, inputs, with_energy: bool):
+    """The custom call's output shapes, (0,) for the outputs a scene lacks."""
+    n_particles, n = inputs.position.shape[0], terms.n_grains
+    dtype, f = inputs.position.dtype, terms.frictional
+    none = (0,)
+    bodies = inputs.body_idx.shape if terms.n_bodies else None
+    return tuple(jax.ShapeDtypeStruct(s, dtype) for s in (
+        (n_particles, 3), (n_particles, 3) if f else none, inputs.grain_rows.idx.shape + (3,) if f else none,
+        (n, 3) if f and terms.wall else none, bodies + (3,) if f and bodies else none,
+        (n_particles,) if with_energy else none, (n,) if with_energy and terms.wall else none,
+        (n_particles,) if with_energy else none, (), () if with_energy else none))
+
+
+def _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
+    """:func:`jaxwave.engine.forces.contact_forces` as the custom call: the
+    fields of its ``Contacts``, in order."""
+    terms = kernel.terms
+    dtype = inputs.position.dtype
+    empty = jnp.zeros((0,), dtype)
+    no_rows = jnp.zeros((0, 0), jnp.int32)
+
+    def given(x, present=True):
+        return x if present and x is not None else empty
+
+    frictional, bodies = terms.frictional, bool(terms.n_bodies)
+    call = jax.ffi.ffi_call(TARGET, _shapes(terms, inputs, with_energy), vmap_method="sequential")
+    out = call(_params(material, kernel, dtype), inputs.position, inputs.velocity,
+               given(inputs.angular_velocity, frictional), radius, 1.0 / mass, given(member_inverse_mass, bodies),
+               inputs.grain_rows.idx.astype(jnp.int32),
+               inputs.body_idx.astype(jnp.int32) if bodies else no_rows,
+               given(inputs.history, frictional), given(inputs.wall_history, frictional and terms.wall),
+               given(inputs.body_history, frictional and bodies),
+               damping=DAMPING_CODES[material.damping], frictional=int(frictional), wall=int(terms.wall),
+               energy=int(with_energy))
+    force, torque, history, wall_history, body_history, pair_energy, wall_energy, virial, wall_force, strain = out
+    return (force, torque if frictional else None, history if frictional else None,
+            wall_history if frictional and terms.wall else inputs.wall_history,
+            body_history if frictional and bodies else inputs.body_history,
+            pair_energy if with_energy else None, wall_energy if with_energy and terms.wall else None,
+            virial if with_energy else None, wall_force, strain if with_energy else None)
+
+
+def contact_forces_fn(reference: Callable) -> Callable:
+    """``contacts(material, kernel, inputs, radius, mass, member_inverse_mass,
+    with_energy)``: the fields of ``reference``'s result (a tuple) from the
+    custom call, with the derivatives of ``reference``
+    (:func:`jaxwave.engine.forces.contact_forces`)."""
+
+    def contacts(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
+        @jax.custom_jvp
+        def native(material, inputs, radius, mass, member_inverse_mass):
+            return _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
+
+        @native.defjvp
+        def _jvp(primals, tangents):
+            def xla(material, inputs, radius, mass, member_inverse_mass):
+                return tuple(reference(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy))
+            return native(*primals), jax.jvp(xla, primals, tangents)[1]
+
+        return native(material, inputs, radius, mass, member_inverse_mass)
+
+    return contacts

@@ -1,0 +1,533 @@
+// The contact forces of jaxwave.engine.forces.contact_forces, written for the
+// CPU as one XLA custom call: grain rows, the floor and the rigid-body member
+// rows.
+//
+// A grain pair (i, j) sits in both grains' rows. It is evaluated once, from
+// the side of the lower index (pass A), and the higher one reads the result
+// back from the partner's row, negated (pass B): the two history copies are
+// exact opposites, as in the XLA kernel. Rows are split into blocks over
+// XLA's intra-op threads; every output is a fixed-order sum, so the result
+// does not depend on the threads. The contact law follows
+// jaxwave/engine/contact_law.py term by term; the derivatives are the XLA
+// kernel's (jaxwave/engine/native/__init__.py).
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <condition_variable>
+#include <cstdint>
+#include <limits>
+#include <mutex>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+enum Damping : int64_t { kUndamped = 0, kViscoelastic = 1, kTsuji = 2, kRestitution = 3 };
+
+// The material and step: E_eff, G_eff (Pa), mu, the damping coefficient (c
+// or e), x_gamma_t, dt (s), lateral width L (m; 0: not periodic).
+template <typename T>
+struct Law {
+  T e_eff, g_eff, mu, c, x_gamma_t, dt, width, inverse_width;   // 1 / L as space.minimum_image takes it
+  int64_t damping;
+  bool frictional;
+};
+
+template <typename T>
+inline T Dot(const T* a, const T* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+template <typename T>
+inline void Cross(const T* a, const T* b, T* out) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+// q rounded to the nearest integer, halves to even (jnp.round), without a
+// branch or a library call: exact for |q| < 2^(digits - 2).
+template <typename T>
+inline T RoundHalfEven(T q) {
+  volatile T shift = T(1.5) * std::ldexp(T(1), std::numeric_limits<T>::digits - 1);
+  T big = shift;
+  return (q + big) - big;
+}
+
+// space.minimum_image: d - L round(d / L) (width 0: not periodic).
+template <typename T>
+inline T MinimumImage(T d, T width, T inverse_width) {
+  return width > 0 ? d - width * RoundHalfEven(d * inverse_width) : d;
+}
+
+template <typename T>
+T TsujiAlpha(T e) {
+  const T c[7] = {T(1.2728), T(-4.2783), T(11.087), T(-22.348), T(27.467), T(-18.022), T(4.8218)};
+  T power = 1, sum = 0;
+  for (int k = 0; k < 7; ++k, power *= e) sum += c[k] * power;
+  return sum;
+}
+
+// eta_n (kg/s) of a touching contact (contact_law.normal_damping_coefficient).
+template <typename T>
+inline T NormalDamping(const Law<T>& law, T a, T m_eff) {
+  T k_n = (T(4) / T(3)) * law.e_eff * a;
+  if (law.damping == kViscoelastic) return law.c * a * m_eff;
+  if (law.damping == kTsuji) return std::sqrt(T(2)) * TsujiAlpha(law.c) * std::sqrt(m_eff * k_n);
+  T log_e = std::log(law.c);
+  return -T(2) * std::sqrt(T(5) / T(6)) * log_e / std::sqrt(T(M_PI) * T(M_PI) + log_e * log_e)
+         * std::sqrt(T(1.5) * k_n * m_eff);
+}
+
+// One touching contact seen from i's side: the force on i (N), n x F_t
+// (N; the torque on either partner is -lever times it) and the new history (m).
+template <typename T>
+struct Result {
+  T force[3], moment[3], history[3], normal_force;
+};
+
+// contact_law.normal_force, then contact_law.mindlin_force with friction.
+// normal: unit, from the partner to i; v_rel = v_i - v_j; spin = R_i w_i + R_j w_j.
+template <typename T>
+inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
+                     const T* spin, const T* history, Result<T>& out) {
+  T a = std::sqrt(r_eff * overlap);
+  T f_n = (T(4) / T(3)) * law.e_eff * a * overlap;
+  T eta = 0;
+  if (law.damping != kUndamped) {
+    eta = NormalDamping(law, a, m_eff);
+    f_n -= eta * Dot(v_rel, normal);
+  }
+  out.normal_force = f_n;
+  for (int c = 0; c < 3; ++c) out.force[c] = f_n * normal[c];
+  if (!law.frictional) return;
+  T rot[3], v_t[3], projected[3], f_t[3];
+  Cross(spin, normal, rot);
+  T cv[3] = {v_rel[0] - rot[0], v_rel[1] - rot[1], v_rel[2] - rot[2]};
+  T cv_n = Dot(cv, normal);
+  for (int c = 0; c < 3; ++c) v_t[c] = cv[c] - cv_n * normal[c];
+  T old_len2 = Dot(history, history);
+  T h_n = Dot(history, normal);
+  for (int c = 0; c < 3; ++c) projected[c] = history[c] - h_n * normal[c];
+  T new_len2 = Dot(projected, projected);
+  T scale = new_len2 > 0 ? std::sqrt(old_len2 / new_len2) : T(0);
+  T* xi = out.history;
+  for (int c = 0; c < 3; ++c) xi[c] = scale * projected[c] + law.dt * v_t[c];
+  T k_t = T(8) * law.g_eff * a;
+  T eta_t = law.x_gamma_t * eta;
+  for (int c = 0; c < 3; ++c) f_t[c] = -k_t * xi[c] - (law.damping != kUndamped ? eta_t * v_t[c] : T(0));
+  T f_len2 = Dot(f_t, f_t);
+  T cap = law.mu * std::abs(f_n);
+  if (f_len2 > cap * cap) {
+    T ratio = cap / std::sqrt(f_len2);
+    T minus_compliance = T(-1) / k_t;
+    for (int c = 0; c < 3; ++c) {
+      f_t[c] *= ratio;
+      xi[c] = minus_compliance * (law.damping != kUndamped ? f_t[c] + eta_t * v_t[c] : f_t[c]);
+    }
+  }
+  Cross(normal, f_t, out.moment);
+  for (int c = 0; c < 3; ++c) out.force[c] += f_t[c];
+}
+
+template <typename T>
+inline T HertzEnergy(const Law<T>& law, T overlap, T r_eff) {
+  return (T(8) / T(15)) * law.e_eff * std::sqrt(r_eff) * overlap * overlap * std::sqrt(overlap);
+}
+
+// The call's arrays (null where absent). N particles: n grains, then M members.
+template <typename T>
+struct Scene {
+  const T *position, *velocity, *angular_velocity, *radius, *inverse_mass, *member_inverse_mass;
+  const int32_t *idx, *body_idx;   // (n, K) and (M, Kb), padded with n
+  const T *history, *wall_history, *body_history;
+  int64_t n, k, m, kb;
+  bool wall, energy;
+};
+
+template <typename T>
+struct Outputs {
+  T *force, *torque, *history, *wall_history, *body_history, *pair_energy, *wall_energy, *virial;
+};
+
+// Per grain-row slot, pass A's result for the lower-index side.
+template <typename T>
+struct Slots {
+  T *force, *moment, *overlap, *energy, *virial;
+  int32_t* mirror;   // for a slot (j, i < j): the slot (i, j) holding the pair's result, -1 if none
+};
+
+template <typename T>
+inline void Spin(const Scene<T>& s, int64_t i, T* out) {
+  for (int c = 0; c < 3; ++c) out[c] = s.radius[i] * s.angular_velocity[3 * i + c];
+}
+
+// Grain i against grain j, seen from i (history: i's copy); false if they do not touch.
+template <typename T>
+bool GrainPair(const Law<T>& law, const Scene<T>& s, int64_t i, int64_t j, const T* history, Result<T>& r,
+               T& overlap, T& energy, T& virial, T& strain) {
+  const T *xi = s.position + 3 * i, *xj = s.position + 3 * j;
+  T dr[3] = {MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), xi[1] - xj[1], MinimumImage(xi[2] - xj[2], law.width, law.inverse_width)};
+  T reach = s.radius[i] + s.radius[j], dist2 = Dot(dr, dr);
+  if (!(dist2 < reach * reach)) return false;   // apart: no square root
+  T dist = std::sqrt(dist2);
+  overlap = reach - dist;
+  if (!(overlap > 0)) return false;
+  T inv_dist = T(1) / dist;
+  T normal[3] = {dr[0] * inv_dist, dr[1] * inv_dist, dr[2] * inv_dist};
+  T r_eff = s.radius[i] * s.radius[j] / (s.radius[i] + s.radius[j]);
+  T m_eff = law.damping != kUndamped ? T(1) / (s.inverse_mass[i] + s.inverse_mass[j]) : T(0);
+  T v_rel[3] = {0, 0, 0}, spin[3] = {0, 0, 0}, spin_j[3];
+  if (s.velocity != nullptr)
+    for (int c = 0; c < 3; ++c) v_rel[c] = s.velocity[3 * i + c] - s.velocity[3 * j + c];
+  if (law.frictional) {
+    Spin(s, i, spin);
+    Spin(s, j, spin_j);
+    for (int c = 0; c < 3; ++c) spin[c] += spin_j[c];
+  }
+  Evaluate(law, normal, overlap, r_eff, m_eff, v_rel, spin, history, r);
+  if (s.energy) {
+    energy = HertzEnergy(law, overlap, r_eff);
+    virial = T(0.5) * r.force[1] * dr[1];
+    strain = std::max(strain, overlap / r_eff);
+  }
+  return true;
+}
+
+// The slot of row j that holds i, or -1.
+template <typename T>
+int64_t MirrorSlot(const Scene<T>& s, int64_t j, int64_t i) {
+  for (int64_t other = j * s.k; other < (j + 1) * s.k; ++other)
+    if (s.idx[other] == i) return other;
+  return -1;
+}
+
+// Pass A: rows [begin, end). Every slot's pass-A arrays and history are
+// zeroed, then the slots (i, j > i) that touch are found without branches and
+// evaluated; each records itself as the mirror of the slot of row j that
+// holds i. Returns their largest strain.
+template <typename T>
+T PassA(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, int64_t begin,
+        int64_t end) {
+  T strain = 0;
+  thread_local std::vector<int64_t> touching;
+  touching.resize(s.k);
+  for (int64_t i = begin; i < end; ++i) {
+    int64_t first = i * s.k, count = 0;
+    std::fill(slots.force + 3 * first, slots.force + 3 * (first + s.k), T(0));
+    std::fill(slots.moment + 3 * first, slots.moment + 3 * (first + s.k), T(0));
+    std::fill(slots.overlap + first, slots.overlap + first + s.k, T(0));
+    if (s.energy) {
+      std::fill(slots.energy + first, slots.energy + first + s.k, T(0));
+      std::fill(slots.virial + first, slots.virial + first + s.k, T(0));
+    }
+    if (law.frictional) std::fill(out.history + 3 * first, out.history + 3 * (first + s.k), T(0));
+    const T* xi = s.position + 3 * i;
+    for (int64_t slot = first; slot < first + s.k; ++slot) {
+      int64_t j = s.idx[slot];
+      bool upper = j > i && j < s.n;
+      int64_t partner = upper ? j : i;
+      const T* xj = s.position + 3 * partner;
+      T dx = MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), dy = xi[1] - xj[1];
+      T dz = MinimumImage(xi[2] - xj[2], law.width, law.inverse_width);
+      T reach = s.radius[i] + s.radius[partner];
+      touching[count] = slot;
+      count += upper & (dx * dx + dy * dy + dz * dz < reach * reach);
+    }
+    const T zero[3] = {0, 0, 0};
+    for (int64_t t = 0; t < count; ++t) {
+      int64_t slot = touching[t], j = s.idx[slot];
+      Result<T> r{};
+      T energy = 0, virial = 0;
+      if (!GrainPair(law, s, i, j, law.frictional ? s.history + 3 * slot : zero, r, slots.overlap[slot], energy,
+                     virial, strain)) {
+        slots.overlap[slot] = 0;
+        continue;
+      }
+      int64_t mirror = MirrorSlot(s, j, i);
+      if (mirror >= 0) slots.mirror[mirror] = static_cast<int32_t>(slot);
+      std::copy(r.force, r.force + 3, slots.force + 3 * slot);
+      std::copy(r.moment, r.moment + 3, slots.moment + 3 * slot);
+      if (law.frictional) std::copy(r.history, r.history + 3, out.history + 3 * slot);
+      if (s.energy) {
+        slots.energy[slot] = energy;
+        slots.virial[slot] = virial;
+      }
+    }
+  }
+  return strain;
+}
+
+// The floor y = 0 on grain i (R_eff = R_i, m_eff = m_i): adds its force and
+// torque to the row's sums; returns its normal force.
+template <typename T>
+T Wall(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t i, T* sums, T* strain) {
+  T* history = law.frictional ? out.wall_history + 3 * i : nullptr;
+  if (history != nullptr) std::fill(history, history + 3, T(0));
+  if (out.wall_energy != nullptr) out.wall_energy[i] = 0;
+  T overlap = s.radius[i] - s.position[3 * i + 1];
+  if (!(overlap > 0)) return 0;
+  const T normal[3] = {0, 1, 0}, zero[3] = {0, 0, 0};
+  T spin[3] = {0, 0, 0};
+  if (law.frictional) Spin(s, i, spin);
+  const T* v = s.velocity != nullptr ? s.velocity + 3 * i : zero;
+  Result<T> r{};
+  Evaluate(law, normal, overlap, s.radius[i], T(1) / s.inverse_mass[i], v, spin,
+           law.frictional ? s.wall_history + 3 * i : zero, r);
+  for (int c = 0; c < 3; ++c) {
+    sums[c] += r.force[c];
+    sums[3 + c] -= s.radius[i] * r.moment[c];
+  }
+  if (history != nullptr) std::copy(r.history, r.history + 3, history);
+  if (out.wall_energy != nullptr) {
+    out.wall_energy[i] = HertzEnergy(law, overlap, s.radius[i]);
+    *strain = std::max(*strain, overlap / s.radius[i]);
+  }
+  return r.normal_force;
+}
+
+// Pass B: the sums of rows [begin, end), without branches: a slot (i, j > i)
+// reads its own pass-A result, a slot (i, j < i) its mirror's, negated (the
+// zero slot at n K if the pair does not touch). The floor's normal force on
+// each grain goes into wall_normal; returns the floor's largest strain.
+template <typename T>
+T PassB(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, T* wall_normal,
+        int64_t begin, int64_t end) {
+  T strain = 0;
+  const int64_t none = s.n * s.k;
+  const T zero[3] = {0, 0, 0};
+  for (int64_t i = begin; i < end; ++i) {
+    T sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};   // force, torque, pair energy, virial
+    for (int64_t slot = i * s.k; slot < (i + 1) * s.k; ++slot) {
+      bool lower = s.idx[slot] < i;
+      int64_t mirror = slots.mirror[slot];
+      int64_t source = lower ? (mirror >= 0 ? mirror : none) : slot;
+      T sign = lower ? T(-1) : T(1);
+      T lever = s.radius[i] - T(0.5) * slots.overlap[source];
+      for (int c = 0; c < 3; ++c) {
+        sums[c] += sign * slots.force[3 * source + c];
+        sums[3 + c] -= lever * slots.moment[3 * source + c];
+      }
+      if (s.energy) {
+        sums[6] += T(0.5) * slots.energy[source];
+        sums[7] += slots.virial[source];
+      }
+      if (law.frictional && lower) {
+        const T* h = source < none ? out.history + 3 * source : zero;
+        for (int c = 0; c < 3; ++c) out.history[3 * slot + c] = -h[c];
+      }
+    }
+    wall_normal[i] = s.wall ? Wall(law, s, out, i, sums, &strain) : T(0);
+    for (int c = 0; c < 3; ++c) out.force[3 * i + c] = sums[c];
+    if (law.frictional)
+      for (int c = 0; c < 3; ++c) out.torque[3 * i + c] = sums[3 + c];
+    if (s.energy) {
+      out.pair_energy[i] = sums[6];
+      out.virial[i] = sums[7];
+    }
+  }
+  return strain;
+}
+
+// The member rows, in order: grain body_idx[m, k] against member m (members
+// do not spin); returns their largest strain.
+template <typename T>
+T Members(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out) {
+  T strain = 0;
+  const T zero[3] = {0, 0, 0};
+  for (int64_t m = 0; m < s.m; ++m) {
+    int64_t member = s.n + m;
+    T* member_force = out.force + 3 * member;
+    std::fill(member_force, member_force + 3, T(0));
+    if (law.frictional) std::fill(out.torque + 3 * member, out.torque + 3 * member + 3, T(0));
+    if (s.energy) out.pair_energy[member] = out.virial[member] = 0;
+    for (int64_t slot = m * s.kb; slot < (m + 1) * s.kb; ++slot) {
+      int64_t g = s.body_idx[slot];
+      T* history = law.frictional ? out.body_history + 3 * slot : nullptr;
+      if (history != nullptr) std::fill(history, history + 3, T(0));
+      if (g >= s.n) continue;
+      const T *xg = s.position + 3 * g, *xm = s.position + 3 * member;
+      T dr[3] = {MinimumImage(xg[0] - xm[0], law.width, law.inverse_width), xg[1] - xm[1], MinimumImage(xg[2] - xm[2], law.width, law.inverse_width)};
+      T reach = s.radius[g] + s.radius[member], dist2 = Dot(dr, dr);
+      if (!(dist2 < reach * reach)) continue;
+      T dist = std::sqrt(dist2);
+      T overlap = reach - dist;
+      if (!(overlap > 0)) continue;
+      T inv_dist = T(1) / dist;
+      T normal[3] = {dr[0] * inv_dist, dr[1] * inv_dist, dr[2] * inv_dist};
+      T r_eff = s.radius[g] * s.radius[member] / (s.radius[g] + s.radius[member]);
+      T m_eff = s.member_inverse_mass != nullptr ? T(1) / (s.inverse_mass[g] + s.member_inverse_mass[m]) : T(0);
+      T v_rel[3] = {0, 0, 0}, spin[3] = {0, 0, 0};
+      if (s.velocity != nullptr)
+        for (int c = 0; c < 3; ++c) v_rel[c] = s.velocity[3 * g + c] - s.velocity[3 * member + c];
+      if (law.frictional) Spin(s, g, spin);
+      Result<T> r{};
+      Evaluate(law, normal, overlap, r_eff, m_eff, v_rel, spin, law.frictional ? s.body_history + 3 * slot : zero,
+               r);
+      T lever = s.radius[g] - T(0.5) * overlap;
+      for (int c = 0; c < 3; ++c) {
+        out.force[3 * g + c] += r.force[c];
+        member_force[c] -= r.force[c];
+        if (law.frictional) out.torque[3 * g + c] -= lever * r.moment[c];
+      }
+      if (history != nullptr) std::copy(r.history, r.history + 3, history);
+      if (s.energy) {
+        T half_u = T(0.5) * HertzEnergy(law, overlap, r_eff), half_virial = T(0.5) * r.force[1] * dr[1];
+        out.pair_energy[g] += half_u;
+        out.pair_energy[member] += half_u;
+        out.virial[g] += half_virial;
+        out.virial[member] += half_virial;
+        strain = std::max(strain, overlap / r_eff);
+      }
+    }
+  }
+  return strain;
+}
+
+// Runs work(begin, end) on blocks of rows, over the pool's threads and the
+// calling thread; returns the largest of the values the blocks return.
+template <typename T, typename Work>
+T InBlocks(ffi::ThreadPool& pool, int64_t rows, Work work) {
+  constexpr int64_t kBlock = 64;
+  int64_t blocks = (rows + kBlock - 1) / kBlock;
+  int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads(), 1), blocks) - 1;
+  std::atomic<int64_t> next{0};
+  std::mutex mutex;
+  std::condition_variable done;
+  int64_t running = helpers;
+  T largest = 0;
+  auto take = [&] {
+    T value = 0;
+    for (int64_t b = next++; b < blocks; b = next++)
+      value = std::max(value, work(b * kBlock, std::min(rows, (b + 1) * kBlock)));
+    return value;
+  };
+  for (int64_t t = 0; t < helpers; ++t) {
+    pool.Schedule([&] {
+      T value = take();
+      std::lock_guard<std::mutex> lock(mutex);
+      largest = std::max(largest, value);
+      if (--running == 0) done.notify_one();
+    });
+  }
+  T value = take();
+  std::unique_lock<std::mutex> lock(mutex);
+  done.wait(lock, [&] { return running == 0; });
+  return std::max(largest, value);
+}
+
+template <typename T>
+const T* In(const ffi::AnyBuffer& b) {
+  return b.element_count() ? reinterpret_cast<const T*>(b.untyped_data()) : nullptr;
+}
+
+template <typename T>
+T* Out(ffi::Result<ffi::AnyBuffer>& b) {
+  return b->element_count() ? reinterpret_cast<T*>(b->untyped_data()) : nullptr;
+}
+
+struct Buffers {
+  ffi::AnyBuffer params, position, velocity, angular_velocity, radius, inverse_mass, member_inverse_mass;
+  ffi::BufferR2<ffi::S32> idx, body_idx;
+  ffi::AnyBuffer history, wall_history, body_history;
+};
+
+struct Results {
+  ffi::Result<ffi::AnyBuffer> force, torque, history, wall_history, body_history, pair_energy, wall_energy, virial,
+      wall_force, strain;
+};
+
+template <typename T>
+ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int64_t wall, int64_t energy,
+                 Buffers& in, Results& res) {
+  const T* q = In<T>(in.params);
+  Law<T> law{q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[6] > 0 ? T(1) / q[6] : T(0), damping, frictional != 0};
+  auto rows = in.idx.dimensions(), body_rows = in.body_idx.dimensions();
+  Scene<T> s{In<T>(in.position), In<T>(in.velocity), In<T>(in.angular_velocity), In<T>(in.radius), In<T>(in.inverse_mass),
+             In<T>(in.member_inverse_mass), in.idx.typed_data(), in.body_idx.typed_data(), In<T>(in.history),
+             In<T>(in.wall_history), In<T>(in.body_history), rows[0], rows[1], body_rows[0], body_rows[1],
+             wall != 0, energy != 0};
+  if (law.frictional && (s.angular_velocity == nullptr || s.history == nullptr))
+    return ffi::Error::InvalidArgument("contacts: friction needs angular velocities and a history");
+  if ((law.frictional || damping != kUndamped) && s.velocity == nullptr)
+    return ffi::Error::InvalidArgument("contacts: friction or damping needs velocities");
+  Outputs<T> out{Out<T>(res.force), Out<T>(res.torque), Out<T>(res.history), Out<T>(res.wall_history),
+                 Out<T>(res.body_history), Out<T>(res.pair_energy), Out<T>(res.wall_energy), Out<T>(res.virial)};
+  int64_t n_slots = s.n * s.k;
+  thread_local std::vector<T> scratch;
+  thread_local std::vector<int32_t> mirror;
+  int64_t padded = n_slots + 1;   // and the zero slot n K
+  scratch.resize(9 * padded + s.n);
+  mirror.assign(n_slots, -1);
+  T* base = scratch.data();
+  Slots<T> slots{base, base + 3 * padded, base + 6 * padded, base + 7 * padded, base + 8 * padded, mirror.data()};
+  T* wall_normal = base + 9 * padded;
+  for (T* none : {slots.force + 3 * n_slots, slots.moment + 3 * n_slots})
+    std::fill(none, none + 3, T(0));
+  for (T* none : {slots.overlap, slots.energy, slots.virial}) none[n_slots] = 0;
+  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) { return PassA(law, s, out, slots, b, e); });
+  strain = std::max(strain, InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) {
+    return PassB(law, s, out, slots, wall_normal, b, e);
+  }));
+  T wall_force = 0;
+  for (int64_t i = 0; i < s.n; ++i) wall_force += wall_normal[i];
+  strain = std::max(strain, Members(law, s, out));
+  *Out<T>(res.wall_force) = wall_force;
+  if (T* max_strain = Out<T>(res.strain)) *max_strain = strain;
+  return ffi::Error::Success();
+}
+
+ffi::Error Contacts(ffi::ThreadPool pool, int64_t damping, int64_t frictional, int64_t wall, int64_t energy,
+                    ffi::AnyBuffer params, ffi::AnyBuffer position, ffi::AnyBuffer velocity,
+                    ffi::AnyBuffer angular_velocity, ffi::AnyBuffer radius, ffi::AnyBuffer inverse_mass,
+                    ffi::AnyBuffer member_inverse_mass, ffi::BufferR2<ffi::S32> idx, ffi::BufferR2<ffi::S32> body_idx,
+                    ffi::AnyBuffer history, ffi::AnyBuffer wall_history, ffi::AnyBuffer body_history,
+                    ffi::Result<ffi::AnyBuffer> force, ffi::Result<ffi::AnyBuffer> torque,
+                    ffi::Result<ffi::AnyBuffer> new_history, ffi::Result<ffi::AnyBuffer> new_wall_history,
+                    ffi::Result<ffi::AnyBuffer> new_body_history, ffi::Result<ffi::AnyBuffer> pair_energy,
+                    ffi::Result<ffi::AnyBuffer> wall_energy, ffi::Result<ffi::AnyBuffer> virial,
+                    ffi::Result<ffi::AnyBuffer> wall_force, ffi::Result<ffi::AnyBuffer> strain) {
+  if (damping < kUndamped || damping > kRestitution)
+    return ffi::Error::InvalidArgument("contacts: damping must be 0-3");
+  Buffers in{params, position, velocity, angular_velocity, radius, inverse_mass, member_inverse_mass,
+             idx, body_idx, history, wall_history, body_history};
+  Results res{force, torque, new_history, new_wall_history, new_body_history, pair_energy, wall_energy, virial,
+              wall_force, strain};
+  if (position.element_type() == ffi::F64) return Typed<double>(pool, damping, frictional, wall, energy, in, res);
+  if (position.element_type() == ffi::F32) return Typed<float>(pool, damping, frictional, wall, energy, in, res);
+  return ffi::Error::InvalidArgument("contacts: positions must be f32 or f64");
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContacts, Contacts,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .Attr<int64_t>("damping")
+                                  .Attr<int64_t>("frictional")
+                                  .Attr<int64_t>("wall")
+                                  .Attr<int64_t>("energy")
+                                  .Arg<ffi::AnyBuffer>()   // params (7,)
+                                  .Arg<ffi::AnyBuffer>()   // position (N, 3)
+                                  .Arg<ffi::AnyBuffer>()   // velocity (N, 3)
+                                  .Arg<ffi::AnyBuffer>()   // angular velocity (N, 3) or (0,)
+                                  .Arg<ffi::AnyBuffer>()   // radius (N,)
+                                  .Arg<ffi::AnyBuffer>()   // inverse mass (N,)
+                                  .Arg<ffi::AnyBuffer>()   // member inverse mass (M,) or (0,)
+                                  .Arg<ffi::BufferR2<ffi::S32>>()   // grain rows (n, K)
+                                  .Arg<ffi::BufferR2<ffi::S32>>()   // member rows (M, Kb), (0, 0) without bodies
+                                  .Arg<ffi::AnyBuffer>()   // history (n, K, 3) or (0,)
+                                  .Arg<ffi::AnyBuffer>()   // wall history (n, 3) or (0,)
+                                  .Arg<ffi::AnyBuffer>()   // body history (M, Kb, 3) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // force (N, 3)
+                                  .Ret<ffi::AnyBuffer>()   // torque (N, 3) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // history (n, K, 3) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // wall history (n, 3) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // body history (M, Kb, 3) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // pair energy (N,) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // wall energy (n,) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // virial (N,) or (0,)
+                                  .Ret<ffi::AnyBuffer>()   // wall force ()
+                                  .Ret<ffi::AnyBuffer>()); // largest strain () or (0,)

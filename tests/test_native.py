@@ -1,0 +1,201 @@
+"""The compiled contact kernel (jaxwave.engine.native) against the XLA kernel
+it stands in for: the same contacts, the same derivatives, under vmap, and
+the choice between them."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxwave as jw
+from jaxwave.engine import native
+from jaxwave.engine.build import EngineSpec, allocate_body_rows, allocate_neighbors, make_engine
+from jaxwave.engine.forces import ContactInputs, KernelShape, contact_forces
+from jaxwave.engine.layout import masses, member_inverse_mass
+from jaxwave.pulse_drive import pulse_scene
+from conftest import top_of_seed
+
+pytestmark = pytest.mark.skipif(not native.available(), reason="the compiled kernel is not built on this machine")
+
+DAMPING = {None: 0.0, "viscoelastic": 3e6, "tsuji": 0.8, "coeff_restitution": 0.8}
+
+
+def _material(column, friction, damping, dtype=jnp.float64):
+    m = column.material
+    dashpot = dict(damping=damping, damping_coefficient=DAMPING[damping]) if damping else {}
+    return jw.Material(m.youngs_modulus, m.poisson_ratio, m.density, friction=friction, **dashpot).astype(dtype)
+
+
+@pytest.fixture(scope="module")
+def top():
+    return top_of_seed(0.1)
+
+
+def _inputs(top, material, history_scale, precision="f64", seed=0):
+    """A P-pulse scene on the top of a seed column (grains, floor, piston
+    members), its kernel shape and contact inputs with random velocities,
+    spins and histories of ``history_scale`` m."""
+    scene = pulse_scene(top, "P", 1e-3)
+    engine = make_engine(scene, material, EngineSpec(1e-6, precision=precision))
+    p = engine.particles(scene)
+    x = p.reference
+    rows = allocate_neighbors(engine, x, p.radius)
+    body_rows = allocate_body_rows(engine, x)
+    terms, dtype = engine.layout.terms, engine.dtype
+    rng = np.random.default_rng(seed)
+    n, n_particles = terms.n_grains, x.shape[0]
+
+    def noise(shape, scale):
+        return jnp.asarray(rng.normal(0.0, scale, shape), dtype)
+
+    f = terms.frictional
+    inputs = ContactInputs(x, noise((n_particles, 3), 1e-2), noise((n_particles, 3), 30.0) if f else None,
+                           _opposite_copies(rows.idx, rng.normal(0.0, history_scale, rows.idx.shape + (3,)), dtype)
+                           if f else None,
+                           noise((n, 3), history_scale) if f else None,
+                           noise(body_rows.idx.shape + (3,), history_scale) if f else None, rows,
+                           body_rows.idx)
+    m = masses(engine.layout, material, p)
+    return KernelShape(terms, 1e-6, engine.layout.lateral_width), inputs, p.radius, m, \
+        member_inverse_mass(engine.layout, m)
+
+
+def _opposite_copies(idx, history, dtype):
+    """``history`` with each pair's second copy set to minus its first, as a run keeps them."""
+    idx, n = np.asarray(idx), idx.shape[0]
+    for i in range(n):
+        for k, j in enumerate(idx[i]):
+            if i < j < n:
+                history[j, list(idx[j]).index(i)] = -history[i, k]
+    return jnp.asarray(history, dtype)
+
+
+def _assert_contacts_close(native_contacts, xla_contacts, rtol):
+    assert native_contacts._fields == xla_contacts._fields
+    for field, a, b in zip(xla_contacts._fields, native_contacts, xla_contacts):
+        assert (a is None) == (b is None), field
+        if a is None:
+            continue
+        assert a.shape == b.shape and a.dtype == b.dtype, field
+        scale = float(jnp.abs(b).max())
+        assert float(jnp.abs(a - b).max()) <= rtol * scale, field
+
+
+@pytest.mark.parametrize("friction,damping", [(0.0, None), (0.0, "viscoelastic"), (0.5, None),
+                                              (0.5, "viscoelastic"), (0.3, "tsuji"), (0.3, "coeff_restitution")])
+@pytest.mark.parametrize("history_scale", [1e-9, 1e-6])   # mostly sticking; mostly sliding
+def test_every_output_matches_the_xla_kernel(top, friction, damping, history_scale):
+    material = _material(top, friction, damping)
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, history_scale)
+    for with_energy in (False, True):
+        xla = contact_forces(material, kernel, inputs, radius, mass, member_inv, with_energy)
+        compiled = native.contact_forces_fn(contact_forces)(material, kernel, inputs, radius, mass, member_inv,
+                                                             with_energy)
+        _assert_contacts_close(type(xla)(*compiled), xla, rtol=1e-12)
+    assert float(jnp.abs(xla.force).max()) > 0
+
+
+def test_float32_matches_the_xla_kernel(top):
+    material = _material(top, 0.5, "viscoelastic", jnp.float32)
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7, precision="f32")
+    xla = contact_forces(material, kernel, inputs, radius, mass, member_inv, True)
+    compiled = native.contact_forces_fn(contact_forces)(material, kernel, inputs, radius, mass, member_inv, True)
+    assert xla.force.dtype == jnp.float32
+    _assert_contacts_close(type(xla)(*compiled), xla, rtol=2e-5)
+
+
+def test_the_two_history_copies_of_a_pair_are_exact_opposites(top):
+    material = _material(top, 0.5, "viscoelastic")
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
+    idx = np.asarray(inputs.grain_rows.idx)
+    n = idx.shape[0]
+    out = native.contact_forces_fn(contact_forces)(material, kernel, inputs, radius, mass, member_inv, False)
+    history = np.asarray(out[2])
+    pairs = [(i, k, j, list(idx[j]).index(i)) for i in range(n) for k, j in enumerate(idx[i]) if i < j < n]
+    mine = np.array([history[i, k] for i, k, _, _ in pairs])
+    theirs = np.array([history[j, l] for _, _, j, l in pairs])
+    assert np.sum(np.linalg.norm(mine, axis=1) > 0) > n / 2
+    np.testing.assert_array_equal(mine, -theirs)
+
+
+def test_derivatives_are_the_xla_kernels(top):
+    material = _material(top, 0.5, "viscoelastic")
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
+    compiled = native.contact_forces_fn(contact_forces)
+
+    def force_of(kernel_fn, log_e, position):
+        mat = dataclasses.replace(material, youngs_modulus=material.youngs_modulus * jnp.exp(log_e))
+        return tuple(kernel_fn(mat, kernel, inputs._replace(position=position), radius, mass, member_inv,
+                               False))[0]
+
+    x = inputs.position
+    tangent = jnp.asarray(np.random.default_rng(1).normal(0.0, 1e-7, x.shape))
+    primal_n, jvp_n = jax.jvp(lambda e, p: force_of(compiled, e, p), (0.0, x), (1.0, tangent))
+    primal_x, jvp_x = jax.jvp(lambda e, p: force_of(contact_forces, e, p), (0.0, x), (1.0, tangent))
+    np.testing.assert_allclose(primal_n, primal_x, rtol=0, atol=1e-12 * float(jnp.abs(primal_x).max()))
+    np.testing.assert_array_equal(jvp_n, jvp_x)
+    grad_n = jax.grad(lambda p: jnp.sum(force_of(compiled, 0.0, p) ** 2))(x)
+    grad_x = jax.grad(lambda p: jnp.sum(force_of(contact_forces, 0.0, p) ** 2))(x)
+    np.testing.assert_allclose(grad_n, grad_x, rtol=0, atol=1e-12 * float(jnp.abs(grad_x).max()))
+
+
+def test_a_vmapped_call_is_the_calls_one_by_one(top):
+    material = _material(top, 0.5, "viscoelastic")
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
+    compiled = native.contact_forces_fn(contact_forces)
+    shifts = jnp.asarray([0.0, 2e-7])
+
+    def force(shift):
+        moved = inputs._replace(position=inputs.position + shift)
+        return tuple(compiled(material, kernel, moved, radius, mass, member_inv, False))[0]
+
+    batched = jax.vmap(force)(shifts)
+    for b, shift in enumerate(shifts):
+        np.testing.assert_array_equal(batched[b], force(shift))
+
+
+def test_the_kernel_variable_is_checked():
+    assert native.requested_kernel({}) == "native"
+    assert native.requested_kernel({"JAXWAVE_KERNEL": "XLA"}) == "xla"
+    with pytest.raises(ValueError, match="JAXWAVE_KERNEL must be one of"):
+        native.requested_kernel({"JAXWAVE_KERNEL": "fortran"})
+
+
+RUN = """
+import json, sys, numpy as np, jaxwave as jw
+from jaxwave.engine import native
+from conftest import top_of_seed
+column = top_of_seed(0.1)
+g = column.group == 0
+scene = jw.Scene(column.position[g], column.radius[g], velocity=np.full((int(g.sum()), 3), 1e-3),
+                 lateral_width=column.width, wall=True, gravity=9.81)
+m = column.material
+mat = jw.Material(m.youngs_modulus, m.poisson_ratio, m.density, friction=0.5, damping="viscoelastic",
+                  damping_coefficient=3e6)
+res = jw.run(scene, mat, 1e-6, 400, record_every=100)
+print(json.dumps(dict(native=native.available(), position=np.asarray(res.state.position).tolist())))
+"""
+
+
+def _run_in_a_process(**environ):
+    env = dict(os.environ, **environ)
+    done = subprocess.run([sys.executable, "-c", RUN], env=env, capture_output=True, text=True, check=True,
+                          cwd=os.path.dirname(__file__))
+    return json.loads(done.stdout.strip().splitlines()[-1]), done.stderr
+
+
+def test_a_run_on_either_kernel_agrees_and_a_missing_compiler_falls_back(tmp_path):
+    compiled, _ = _run_in_a_process()
+    xla, _ = _run_in_a_process(JAXWAVE_KERNEL="xla")
+    fallback, stderr = _run_in_a_process(CXX="/bin/false", JAXWAVE_CACHE=str(tmp_path))
+    assert compiled["native"] and not xla["native"] and not fallback["native"]
+    assert "using the XLA kernel" in stderr
+    a, b = np.asarray(compiled["position"]), np.asarray(xla["position"])
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(fallback["position"]), b)
