@@ -51,9 +51,8 @@ inline void Cross(const T* a, const T* b, T* out) {
 // branch or a library call: exact for |q| < 2^(digits - 2).
 template <typename T>
 inline T RoundHalfEven(T q) {
-  volatile T shift = T(1.5) * std::ldexp(T(1), std::numeric_limits<T>::digits - 1);
-  T big = shift;
-  return (q + big) - big;
+  constexpr T big = T(1.5) * T(int64_t{1} << (std::numeric_limits<T>::digits - 1));
+  return (q + big) - big;   // IEEE arithmetic: not folded without -ffast-math
 }
 
 // space.minimum_image: d - L round(d / L) (width 0: not periodic).
@@ -152,11 +151,19 @@ struct Outputs {
   T *force, *torque, *history, *wall_history, *body_history, *pair_energy, *wall_energy, *virial;
 };
 
-// Per grain-row slot, pass A's result for the lower-index side.
+// One grain pair's result from pass A, from the side of its lower index.
+template <typename T>
+struct PairResult {
+  T force[3], moment[3], history[3], overlap, energy, virial;
+};
+
+// Pass A's results: rows [b, e) keep theirs contiguously from results[b K];
+// pair[slot] indexes the result of the slot's pair, for both of its slots
+// (-1: the partners do not touch).
 template <typename T>
 struct Slots {
-  T *force, *moment, *overlap, *energy, *virial;
-  int32_t* mirror;   // for a slot (j, i < j): the slot (i, j) holding the pair's result, -1 if none
+  PairResult<T>* results;
+  int32_t* pair;
 };
 
 template <typename T>
@@ -204,57 +211,44 @@ int64_t MirrorSlot(const Scene<T>& s, int64_t j, int64_t i) {
   return -1;
 }
 
-// Pass A: rows [begin, end). Every slot's pass-A arrays and history are
-// zeroed, then the slots (i, j > i) that touch are found without branches and
-// evaluated; each records itself as the mirror of the slot of row j that
-// holds i. Returns their largest strain.
+// Pass A: rows [begin, end). The slots (i, j > i) that touch are found
+// without branches and evaluated; each pair's result goes to its slot of
+// row i, and both of its slots point there. Returns their largest strain.
 template <typename T>
-T PassA(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, int64_t begin,
-        int64_t end) {
+T PassA(const Law<T>& law, const Scene<T>& s, const Slots<T>& slots, int64_t begin, int64_t end) {
   T strain = 0;
   thread_local std::vector<int64_t> touching;
   touching.resize(s.k);
+  const T zero[3] = {0, 0, 0};
+  int64_t stored = begin * s.k;
   for (int64_t i = begin; i < end; ++i) {
     int64_t first = i * s.k, count = 0;
-    std::fill(slots.force + 3 * first, slots.force + 3 * (first + s.k), T(0));
-    std::fill(slots.moment + 3 * first, slots.moment + 3 * (first + s.k), T(0));
-    std::fill(slots.overlap + first, slots.overlap + first + s.k, T(0));
-    if (s.energy) {
-      std::fill(slots.energy + first, slots.energy + first + s.k, T(0));
-      std::fill(slots.virial + first, slots.virial + first + s.k, T(0));
-    }
-    if (law.frictional) std::fill(out.history + 3 * first, out.history + 3 * (first + s.k), T(0));
     const T* xi = s.position + 3 * i;
     for (int64_t slot = first; slot < first + s.k; ++slot) {
       int64_t j = s.idx[slot];
-      bool upper = j > i && j < s.n;
-      int64_t partner = upper ? j : i;
-      const T* xj = s.position + 3 * partner;
+      if (j >= s.n) break;   // a row holds its partners first, then pads
+      bool upper = j > i;
+      const T* xj = s.position + 3 * (upper ? j : i);
       T dx = MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), dy = xi[1] - xj[1];
       T dz = MinimumImage(xi[2] - xj[2], law.width, law.inverse_width);
-      T reach = s.radius[i] + s.radius[partner];
+      T reach = s.radius[i] + s.radius[upper ? j : i];
       touching[count] = slot;
       count += upper & (dx * dx + dy * dy + dz * dz < reach * reach);
     }
-    const T zero[3] = {0, 0, 0};
     for (int64_t t = 0; t < count; ++t) {
       int64_t slot = touching[t], j = s.idx[slot];
       Result<T> r{};
-      T energy = 0, virial = 0;
-      if (!GrainPair(law, s, i, j, law.frictional ? s.history + 3 * slot : zero, r, slots.overlap[slot], energy,
-                     virial, strain)) {
-        slots.overlap[slot] = 0;
+      PairResult<T>& out = slots.results[stored];
+      if (!GrainPair(law, s, i, j, law.frictional ? s.history + 3 * slot : zero, r, out.overlap, out.energy,
+                     out.virial, strain))
         continue;
-      }
       int64_t mirror = MirrorSlot(s, j, i);
-      if (mirror >= 0) slots.mirror[mirror] = static_cast<int32_t>(slot);
-      std::copy(r.force, r.force + 3, slots.force + 3 * slot);
-      std::copy(r.moment, r.moment + 3, slots.moment + 3 * slot);
-      if (law.frictional) std::copy(r.history, r.history + 3, out.history + 3 * slot);
-      if (s.energy) {
-        slots.energy[slot] = energy;
-        slots.virial[slot] = virial;
-      }
+      slots.pair[slot] = static_cast<int32_t>(stored);
+      if (mirror >= 0) slots.pair[mirror] = static_cast<int32_t>(stored);
+      std::copy(r.force, r.force + 3, out.force);
+      std::copy(r.moment, r.moment + 3, out.moment);
+      std::copy(r.history, r.history + 3, out.history);
+      ++stored;
     }
   }
   return strain;
@@ -288,37 +282,38 @@ T Wall(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t i, T
   return r.normal_force;
 }
 
-// Pass B: the sums of rows [begin, end), without branches: a slot (i, j > i)
-// reads its own pass-A result, a slot (i, j < i) its mirror's, negated (the
-// zero slot at n K if the pair does not touch). The floor's normal force on
-// each grain goes into wall_normal; returns the floor's largest strain.
+// Pass B: the sums of rows [begin, end), without branches: each slot reads
+// its pair's result (the zero slot if it does not touch), negated where the
+// pair was evaluated from the partner's row; the new history of every slot.
+// The floor's normal force on each grain goes into wall_normal; returns the
+// floor's largest strain.
 template <typename T>
 T PassB(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, T* wall_normal,
         int64_t begin, int64_t end) {
   T strain = 0;
-  const int64_t none = s.n * s.k;
-  const T zero[3] = {0, 0, 0};
+  const PairResult<T> none{};
   for (int64_t i = begin; i < end; ++i) {
     T sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};   // force, torque, pair energy, virial
-    for (int64_t slot = i * s.k; slot < (i + 1) * s.k; ++slot) {
-      bool lower = s.idx[slot] < i;
-      int64_t mirror = slots.mirror[slot];
-      int64_t source = lower ? (mirror >= 0 ? mirror : none) : slot;
-      T sign = lower ? T(-1) : T(1);
-      T lever = s.radius[i] - T(0.5) * slots.overlap[source];
-      for (int c = 0; c < 3; ++c) {
-        sums[c] += sign * slots.force[3 * source + c];
-        sums[3 + c] -= lever * slots.moment[3 * source + c];
+    int64_t slot = i * s.k;
+    for (; slot < (i + 1) * s.k && s.idx[slot] < s.n; ++slot) {
+      int64_t pair = slots.pair[slot];
+      slots.pair[slot] = -1;   // left as it was found, for the next call
+      const PairResult<T>& r = pair >= 0 ? slots.results[pair] : none;
+      T sign = s.idx[slot] < i ? T(-1) : T(1);
+      for (int c = 0; c < 3; ++c) sums[c] += sign * r.force[c];
+      if (law.frictional) {
+        T lever = s.radius[i] - T(0.5) * r.overlap;
+        for (int c = 0; c < 3; ++c) {
+          sums[3 + c] -= lever * r.moment[c];
+          out.history[3 * slot + c] = sign * r.history[c];
+        }
       }
       if (s.energy) {
-        sums[6] += T(0.5) * slots.energy[source];
-        sums[7] += slots.virial[source];
-      }
-      if (law.frictional && lower) {
-        const T* h = source < none ? out.history + 3 * source : zero;
-        for (int c = 0; c < 3; ++c) out.history[3 * slot + c] = -h[c];
+        sums[6] += T(0.5) * r.energy;
+        sums[7] += r.virial;
       }
     }
+    if (law.frictional) std::fill(out.history + 3 * slot, out.history + 3 * (i + 1) * s.k, T(0));   // the pads
     wall_normal[i] = s.wall ? Wall(law, s, out, i, sums, &strain) : T(0);
     for (int c = 0; c < 3; ++c) out.force[3 * i + c] = sums[c];
     if (law.frictional)
@@ -347,7 +342,7 @@ T Members(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out) {
       int64_t g = s.body_idx[slot];
       T* history = law.frictional ? out.body_history + 3 * slot : nullptr;
       if (history != nullptr) std::fill(history, history + 3, T(0));
-      if (g >= s.n) continue;
+      if (g >= s.n) continue;   // pads (the nearest grains come first, but the fill above must reach every slot)
       const T *xg = s.position + 3 * g, *xm = s.position + 3 * member;
       T dr[3] = {MinimumImage(xg[0] - xm[0], law.width, law.inverse_width), xg[1] - xm[1], MinimumImage(xg[2] - xm[2], law.width, law.inverse_width)};
       T reach = s.radius[g] + s.radius[member], dist2 = Dot(dr, dr);
@@ -456,18 +451,15 @@ ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int
   Outputs<T> out{Out<T>(res.force), Out<T>(res.torque), Out<T>(res.history), Out<T>(res.wall_history),
                  Out<T>(res.body_history), Out<T>(res.pair_energy), Out<T>(res.wall_energy), Out<T>(res.virial)};
   int64_t n_slots = s.n * s.k;
-  thread_local std::vector<T> scratch;
-  thread_local std::vector<int32_t> mirror;
-  int64_t padded = n_slots + 1;   // and the zero slot n K
-  scratch.resize(9 * padded + s.n);
-  mirror.assign(n_slots, -1);
-  T* base = scratch.data();
-  Slots<T> slots{base, base + 3 * padded, base + 6 * padded, base + 7 * padded, base + 8 * padded, mirror.data()};
-  T* wall_normal = base + 9 * padded;
-  for (T* none : {slots.force + 3 * n_slots, slots.moment + 3 * n_slots})
-    std::fill(none, none + 3, T(0));
-  for (T* none : {slots.overlap, slots.energy, slots.virial}) none[n_slots] = 0;
-  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) { return PassA(law, s, out, slots, b, e); });
+  thread_local std::vector<PairResult<T>> results;
+  thread_local std::vector<int32_t> pair;
+  thread_local std::vector<T> wall_normals;
+  results.resize(n_slots);
+  if (static_cast<int64_t>(pair.size()) != n_slots) pair.assign(n_slots, -1);   // pass B leaves it all -1
+  wall_normals.resize(s.n);
+  Slots<T> slots{results.data(), pair.data()};
+  T* wall_normal = wall_normals.data();
+  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) { return PassA(law, s, slots, b, e); });
   strain = std::max(strain, InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) {
     return PassB(law, s, out, slots, wall_normal, b, e);
   }));
