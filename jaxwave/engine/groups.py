@@ -74,7 +74,8 @@ def drives_fn(layout: Layout) -> Drives:
 
     def on_tail(x, update):
         """``x`` (N, ...) with its anchored tail replaced by ``update(tail)``."""
-        return jnp.concatenate([x[:n_free], update(x[n_free:])]) if n_free < layout.n_particles else x
+        # An update of the tail in place (a concatenation copies the whole array).
+        return x.at[n_free:].set(update(x[n_free:])) if n_free < layout.n_particles else x
 
     def place(p: Particles, position, velocity, body_offset, body_velocity, t):
         offs, vels = anchors(p, body_offset, body_velocity, t)

@@ -65,16 +65,16 @@ def bin_observables(index, n_bins: int, mass, inertia, velocity, angular_velocit
                     wall_energy, virial, bin_volume) -> Bins:
     """Sum (or max) per-particle quantities into bins; ``angular_velocity`` and
     ``wall_energy`` may be None (no rotation, no wall); ``bin_volume`` m^3."""
-    def total(x):
-        return jax.ops.segment_sum(x, index, num_segments=n_bins + 1)[:n_bins]
-
-    zeros = jnp.zeros(n_bins, velocity.dtype)
-    tke = total(0.5 * mass * jnp.sum(velocity**2, -1))
-    rke = zeros if angular_velocity is None else total(0.5 * inertia * jnp.sum(angular_velocity**2, -1))
-    wppe = zeros if wall_energy is None else total(jnp.pad(wall_energy, (0, len(mass) - len(wall_energy))))
+    zeros = jnp.zeros_like(mass)
+    columns = [0.5 * mass * jnp.sum(velocity**2, -1),
+               zeros if angular_velocity is None else 0.5 * inertia * jnp.sum(angular_velocity**2, -1),
+               pair_energy, zeros if wall_energy is None else jnp.pad(wall_energy, (0, len(mass) - len(wall_energy))),
+               virial, *(mass * velocity[:, axis] for axis in range(3))]
+    # One scatter of all eight columns: XLA's CPU scatter costs per index, not per column.
+    sums = jax.ops.segment_sum(jnp.stack(columns, -1), index, num_segments=n_bins + 1)[:n_bins]
+    tke, rke, ippe, wppe, virial_sum = (sums[:, k] for k in range(5))
     vmax = jax.ops.segment_max(jnp.abs(velocity), index, num_segments=n_bins + 1)[:n_bins]
-    return Bins(tke, rke, total(pair_energy), wppe, total(virial) / bin_volume, jnp.maximum(vmax, 0.0),
-                total(mass[:, None] * velocity))
+    return Bins(tke, rke, ippe, wppe, virial_sum / bin_volume, jnp.maximum(vmax, 0.0), sums[:, 5:])
 
 
 BINNINGS = ("eulerian", "lagrangian")

@@ -212,19 +212,22 @@ int64_t MirrorSlot(const Scene<T>& s, int64_t j, int64_t i) {
 }
 
 // Pass A: rows [begin, end). The slots (i, j > i) that touch are found
-// without branches and evaluated; each pair's result goes to its slot of
-// row i, and both of its slots point there. Returns their largest strain.
+// without branches and evaluated: each adds to row i's partial sums
+// (force, torque, pair energy, virial: 8 per row) and writes row i's new
+// history; its result is kept for row j, whose slot holding i points to it.
+// Returns their largest strain.
 template <typename T>
-T PassA(const Law<T>& law, const Scene<T>& s, const Slots<T>& slots, int64_t begin, int64_t end) {
+T PassA(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, T* partial,
+        int64_t begin, int64_t end) {
   T strain = 0;
   thread_local std::vector<int64_t> touching;
   touching.resize(s.k);
   const T zero[3] = {0, 0, 0};
   int64_t stored = begin * s.k;
   for (int64_t i = begin; i < end; ++i) {
-    int64_t first = i * s.k, count = 0;
+    int64_t first = i * s.k, count = 0, slot = first;
     const T* xi = s.position + 3 * i;
-    for (int64_t slot = first; slot < first + s.k; ++slot) {
+    for (; slot < first + s.k; ++slot) {
       int64_t j = s.idx[slot];
       if (j >= s.n) break;   // a row holds its partners first, then pads
       bool upper = j > i;
@@ -235,20 +238,32 @@ T PassA(const Law<T>& law, const Scene<T>& s, const Slots<T>& slots, int64_t beg
       touching[count] = slot;
       count += upper & (dx * dx + dy * dy + dz * dz < reach * reach);
     }
+    if (law.frictional) std::fill(out.history + 3 * first, out.history + 3 * (first + s.k), T(0));
+    T* sums = partial + 8 * i;
+    std::fill(sums, sums + 8, T(0));
     for (int64_t t = 0; t < count; ++t) {
       int64_t slot = touching[t], j = s.idx[slot];
       Result<T> r{};
-      PairResult<T>& out = slots.results[stored];
-      if (!GrainPair(law, s, i, j, law.frictional ? s.history + 3 * slot : zero, r, out.overlap, out.energy,
-                     out.virial, strain))
+      PairResult<T>& kept = slots.results[stored];
+      if (!GrainPair(law, s, i, j, law.frictional ? s.history + 3 * slot : zero, r, kept.overlap, kept.energy,
+                     kept.virial, strain))
         continue;
+      T lever = s.radius[i] - T(0.5) * kept.overlap;
+      for (int c = 0; c < 3; ++c) {
+        sums[c] += r.force[c];
+        sums[3 + c] -= lever * r.moment[c];
+      }
+      if (s.energy) {
+        sums[6] += T(0.5) * kept.energy;
+        sums[7] += kept.virial;
+      }
+      if (law.frictional) std::copy(r.history, r.history + 3, out.history + 3 * slot);
       int64_t mirror = MirrorSlot(s, j, i);
-      slots.pair[slot] = static_cast<int32_t>(stored);
-      if (mirror >= 0) slots.pair[mirror] = static_cast<int32_t>(stored);
-      std::copy(r.force, r.force + 3, out.force);
-      std::copy(r.moment, r.moment + 3, out.moment);
-      std::copy(r.history, r.history + 3, out.history);
-      ++stored;
+      if (mirror < 0) continue;
+      slots.pair[mirror] = static_cast<int32_t>(stored++);
+      std::copy(r.force, r.force + 3, kept.force);
+      std::copy(r.moment, r.moment + 3, kept.moment);
+      std::copy(r.history, r.history + 3, kept.history);
     }
   }
   return strain;
@@ -282,38 +297,36 @@ T Wall(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t i, T
   return r.normal_force;
 }
 
-// Pass B: the sums of rows [begin, end), without branches: each slot reads
-// its pair's result (the zero slot if it does not touch), negated where the
-// pair was evaluated from the partner's row; the new history of every slot.
-// The floor's normal force on each grain goes into wall_normal; returns the
-// floor's largest strain.
+// Pass B: rows [begin, end) from their partial sums, adding without
+// branches each slot (i, j < i) from its pair's result, negated (the zero
+// result where the pair does not touch), and writing its history; the pads'
+// history is zero. The floor's normal force on each grain goes into
+// wall_normal; returns the floor's largest strain.
 template <typename T>
-T PassB(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, T* wall_normal,
-        int64_t begin, int64_t end) {
+T PassB(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, const T* partial,
+        T* wall_normal, int64_t begin, int64_t end) {
   T strain = 0;
   const PairResult<T> none{};
   for (int64_t i = begin; i < end; ++i) {
-    T sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};   // force, torque, pair energy, virial
+    T sums[8];
+    std::copy(partial + 8 * i, partial + 8 * i + 8, sums);
     int64_t slot = i * s.k;
     for (; slot < (i + 1) * s.k && s.idx[slot] < s.n; ++slot) {
       int64_t pair = slots.pair[slot];
       slots.pair[slot] = -1;   // left as it was found, for the next call
       const PairResult<T>& r = pair >= 0 ? slots.results[pair] : none;
-      T sign = s.idx[slot] < i ? T(-1) : T(1);
-      for (int c = 0; c < 3; ++c) sums[c] += sign * r.force[c];
+      for (int c = 0; c < 3; ++c) sums[c] -= r.force[c];
       if (law.frictional) {
         T lever = s.radius[i] - T(0.5) * r.overlap;
-        for (int c = 0; c < 3; ++c) {
-          sums[3 + c] -= lever * r.moment[c];
-          out.history[3 * slot + c] = sign * r.history[c];
-        }
+        for (int c = 0; c < 3; ++c) sums[3 + c] -= lever * r.moment[c];
+        if (s.idx[slot] < i)
+          for (int c = 0; c < 3; ++c) out.history[3 * slot + c] = -r.history[c];
       }
       if (s.energy) {
         sums[6] += T(0.5) * r.energy;
         sums[7] += r.virial;
       }
     }
-    if (law.frictional) std::fill(out.history + 3 * slot, out.history + 3 * (i + 1) * s.k, T(0));   // the pads
     wall_normal[i] = s.wall ? Wall(law, s, out, i, sums, &strain) : T(0);
     for (int c = 0; c < 3; ++c) out.force[3 * i + c] = sums[c];
     if (law.frictional)
@@ -453,15 +466,19 @@ ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int
   int64_t n_slots = s.n * s.k;
   thread_local std::vector<PairResult<T>> results;
   thread_local std::vector<int32_t> pair;
-  thread_local std::vector<T> wall_normals;
+  thread_local std::vector<T> wall_normals, partial;
   results.resize(n_slots);
   if (static_cast<int64_t>(pair.size()) != n_slots) pair.assign(n_slots, -1);   // pass B leaves it all -1
   wall_normals.resize(s.n);
+  partial.resize(8 * s.n);
+  T* partial_sums = partial.data();   // this thread's: the pool's threads have their own thread_locals
   Slots<T> slots{results.data(), pair.data()};
   T* wall_normal = wall_normals.data();
-  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) { return PassA(law, s, slots, b, e); });
+  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) {
+    return PassA(law, s, out, slots, partial_sums, b, e);
+  });
   strain = std::max(strain, InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) {
-    return PassB(law, s, out, slots, wall_normal, b, e);
+    return PassB(law, s, out, slots, partial_sums, wall_normal, b, e);
   }));
   T wall_force = 0;
   for (int64_t i = 0; i < s.n; ++i) wall_force += wall_normal[i];
