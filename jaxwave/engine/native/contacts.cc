@@ -35,6 +35,7 @@ struct Law {
   T e_eff, g_eff, mu, c, x_gamma_t, dt, width, inverse_width;   // 1 / L as space.minimum_image takes it
   int64_t damping;
   bool frictional;
+  T damping_factor;   // of sqrt(m_eff k_n) (tsuji) or sqrt(1.5 k_n m_eff) (coeff_restitution)
 };
 
 template <typename T>
@@ -69,15 +70,21 @@ T TsujiAlpha(T e) {
   return sum;
 }
 
+template <typename T>
+T DampingFactor(int64_t damping, T c) {
+  if (damping == kTsuji) return std::sqrt(T(2)) * TsujiAlpha(c);
+  if (damping != kRestitution) return 0;
+  T log_e = std::log(c);
+  return -T(2) * std::sqrt(T(5) / T(6)) * log_e / std::sqrt(T(M_PI) * T(M_PI) + log_e * log_e);
+}
+
 // eta_n (kg/s) of a touching contact (contact_law.normal_damping_coefficient).
 template <typename T>
 inline T NormalDamping(const Law<T>& law, T a, T m_eff) {
   T k_n = (T(4) / T(3)) * law.e_eff * a;
   if (law.damping == kViscoelastic) return law.c * a * m_eff;
-  if (law.damping == kTsuji) return std::sqrt(T(2)) * TsujiAlpha(law.c) * std::sqrt(m_eff * k_n);
-  T log_e = std::log(law.c);
-  return -T(2) * std::sqrt(T(5) / T(6)) * log_e / std::sqrt(T(M_PI) * T(M_PI) + log_e * log_e)
-         * std::sqrt(T(1.5) * k_n * m_eff);
+  if (law.damping == kTsuji) return law.damping_factor * std::sqrt(m_eff * k_n);
+  return law.damping_factor * std::sqrt(T(1.5) * k_n * m_eff);
 }
 
 // One touching contact seen from i's side: the force on i (N), n x F_t
@@ -87,21 +94,13 @@ struct Result {
   T force[3], moment[3], history[3], normal_force;
 };
 
-// contact_law.normal_force, then contact_law.mindlin_force with friction.
-// normal: unit, from the partner to i; v_rel = v_i - v_j; spin = R_i w_i + R_j w_j.
+// contact_law.mindlin_force on a touching contact whose normal force f_n,
+// contact radius a and dashpot eta_n are known: adds F_t to out.force and
+// writes n x F_t and the new history. normal: unit, from the partner to i;
+// v_rel = v_i - v_j; spin = R_i w_i + R_j w_j.
 template <typename T>
-inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
-                     const T* spin, const T* history, Result<T>& out) {
-  T a = std::sqrt(r_eff * overlap);
-  T f_n = (T(4) / T(3)) * law.e_eff * a * overlap;
-  T eta = 0;
-  if (law.damping != kUndamped) {
-    eta = NormalDamping(law, a, m_eff);
-    f_n -= eta * Dot(v_rel, normal);
-  }
-  out.normal_force = f_n;
-  for (int c = 0; c < 3; ++c) out.force[c] = f_n * normal[c];
-  if (!law.frictional) return;
+inline void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
+                       const T* history, Result<T>& out) {
   T rot[3], v_t[3], projected[3], f_t[3];
   Cross(spin, normal, rot);
   T cv[3] = {v_rel[0] - rot[0], v_rel[1] - rot[1], v_rel[2] - rot[2]};
@@ -129,6 +128,22 @@ inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m
   }
   Cross(normal, f_t, out.moment);
   for (int c = 0; c < 3; ++c) out.force[c] += f_t[c];
+}
+
+// contact_law.normal_force, then contact_law.mindlin_force with friction.
+template <typename T>
+inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
+                     const T* spin, const T* history, Result<T>& out) {
+  T a = std::sqrt(r_eff * overlap);
+  T f_n = (T(4) / T(3)) * law.e_eff * a * overlap;
+  T eta = 0;
+  if (law.damping != kUndamped) {
+    eta = NormalDamping(law, a, m_eff);
+    f_n -= eta * Dot(v_rel, normal);
+  }
+  out.normal_force = f_n;
+  for (int c = 0; c < 3; ++c) out.force[c] = f_n * normal[c];
+  if (law.frictional) Tangential(law, normal, a, f_n, eta, v_rel, spin, history, out);
 }
 
 template <typename T>
@@ -211,60 +226,171 @@ int64_t MirrorSlot(const Scene<T>& s, int64_t j, int64_t i) {
   return -1;
 }
 
+// The grain pairs a block of rows evaluates: filled by the scan (slot,
+// displacement, radii), then the gathered inputs and the normal part.
+template <typename T>
+struct Candidates {
+  std::vector<int64_t> slot, row;
+  std::vector<T> dx, dy, dz, ri, rj, inverse_mi, inverse_mj, vx, vy, vz;   // inputs
+  std::vector<T> nx, ny, nz, overlap, r_eff, a, f_n, eta, energy;       // the normal part
+  void reserve(int64_t n) {
+    for (auto* v : {&slot, &row}) v->resize(n);
+    for (auto* v : {&dx, &dy, &dz, &ri, &rj, &inverse_mi, &inverse_mj, &vx, &vy, &vz, &nx, &ny, &nz, &overlap,
+                    &r_eff, &a, &f_n, &eta, &energy})
+      v->resize(n);
+  }
+};
+
+// contact_law.normal_force (and the Hertz energy) of candidates [0, count),
+// elementwise in one loop without branches, which the compiler vectorises
+// (one instance per damping model and energy flag). A candidate whose
+// overlap rounds to <= 0 gets overlap 0 and no force.
+template <typename T, int64_t kDamping, bool kEnergy>
+void NormalLoop(const Law<T>& law, int64_t count, Candidates<T>& c) {
+  const T *__restrict dx = c.dx.data(), *__restrict dy = c.dy.data(), *__restrict dz = c.dz.data();
+  const T *__restrict ri = c.ri.data(), *__restrict rj = c.rj.data();
+  const T *__restrict imi = c.inverse_mi.data(), *__restrict imj = c.inverse_mj.data();
+  const T *__restrict vx = c.vx.data(), *__restrict vy = c.vy.data(), *__restrict vz = c.vz.data();
+  T *__restrict nx = c.nx.data(), *__restrict ny = c.ny.data(), *__restrict nz = c.nz.data();
+  T *__restrict ov = c.overlap.data(), *__restrict re = c.r_eff.data(), *__restrict ca = c.a.data();
+  T *__restrict fn = c.f_n.data(), *__restrict eta = c.eta.data(), *__restrict u = c.energy.data();
+  const T stiffness = (T(4) / T(3)) * law.e_eff, energy_scale = (T(8) / T(15)) * law.e_eff;
+  const T dashpot = law.c, factor = law.damping_factor;
+#pragma GCC ivdep   // the arrays are distinct (GCC does not read restrict on locals)
+  for (int64_t t = 0; t < count; ++t) {
+    T dist = std::sqrt(dx[t] * dx[t] + dy[t] * dy[t] + dz[t] * dz[t]);
+    T inv_dist = T(1) / dist;
+    T n0 = dx[t] * inv_dist, n1 = dy[t] * inv_dist, n2 = dz[t] * inv_dist;
+    T overlap = (ri[t] + rj[t]) - dist;
+    overlap = overlap > 0 ? overlap : T(0);
+    T r_eff = ri[t] * rj[t] / (ri[t] + rj[t]);
+    T a = std::sqrt(r_eff * overlap);
+    T f = stiffness * a * overlap;
+    T e = 0;
+    if constexpr (kDamping != kUndamped) {
+      T m_eff = T(1) / (imi[t] + imj[t]);
+      T k_n = stiffness * a;
+      if constexpr (kDamping == kViscoelastic) e = dashpot * a * m_eff;
+      if constexpr (kDamping == kTsuji) e = factor * std::sqrt(m_eff * k_n);
+      if constexpr (kDamping == kRestitution) e = factor * std::sqrt(T(1.5) * k_n * m_eff);
+      f -= e * (vx[t] * n0 + vy[t] * n1 + vz[t] * n2);
+    }
+    nx[t] = n0;
+    ny[t] = n1;
+    nz[t] = n2;
+    ov[t] = overlap;
+    re[t] = r_eff;
+    ca[t] = a;
+    fn[t] = f;
+    eta[t] = e;
+    if constexpr (kEnergy) u[t] = energy_scale * std::sqrt(r_eff) * overlap * overlap * std::sqrt(overlap);
+  }
+}
+
+template <typename T, int64_t kDamping>
+void NormalParts(const Law<T>& law, bool energy, int64_t count, Candidates<T>& c) {
+  if (energy) NormalLoop<T, kDamping, true>(law, count, c);
+  else NormalLoop<T, kDamping, false>(law, count, c);
+}
+
+template <typename T>
+void NormalParts(const Law<T>& law, bool energy, int64_t count, Candidates<T>& c) {
+  switch (law.damping) {
+    case kViscoelastic: return NormalParts<T, kViscoelastic>(law, energy, count, c);
+    case kTsuji: return NormalParts<T, kTsuji>(law, energy, count, c);
+    case kRestitution: return NormalParts<T, kRestitution>(law, energy, count, c);
+    default: return NormalParts<T, kUndamped>(law, energy, count, c);
+  }
+}
+
 // Pass A: rows [begin, end). The slots (i, j > i) that touch are found
-// without branches and evaluated: each adds to row i's partial sums
-// (force, torque, pair energy, virial: 8 per row) and writes row i's new
-// history; its result is kept for row j, whose slot holding i points to it.
+// without branches, their normal parts evaluated together (NormalParts),
+// then each, in row and slot order, adds to row i's partial sums (force,
+// torque, pair energy, virial: 8 per row) and writes row i's new history;
+// its result is kept for row j, whose slot holding i points to it.
 // Returns their largest strain.
 template <typename T>
 T PassA(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, T* partial,
         int64_t begin, int64_t end) {
-  T strain = 0;
-  thread_local std::vector<int64_t> touching;
-  touching.resize(s.k);
-  const T zero[3] = {0, 0, 0};
-  int64_t stored = begin * s.k;
+  thread_local Candidates<T> c;
+  c.reserve((end - begin) * s.k);
+  int64_t count = 0;
   for (int64_t i = begin; i < end; ++i) {
-    int64_t first = i * s.k, count = 0, slot = first;
     const T* xi = s.position + 3 * i;
-    for (; slot < first + s.k; ++slot) {
+    for (int64_t slot = i * s.k; slot < (i + 1) * s.k; ++slot) {
       int64_t j = s.idx[slot];
       if (j >= s.n) break;   // a row holds its partners first, then pads
       bool upper = j > i;
-      const T* xj = s.position + 3 * (upper ? j : i);
+      int64_t partner = upper ? j : i;
+      const T* xj = s.position + 3 * partner;
       T dx = MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), dy = xi[1] - xj[1];
       T dz = MinimumImage(xi[2] - xj[2], law.width, law.inverse_width);
-      T reach = s.radius[i] + s.radius[upper ? j : i];
-      touching[count] = slot;
+      T reach = s.radius[i] + s.radius[partner];
+      c.slot[count] = slot;
+      c.row[count] = i;
+      c.dx[count] = dx;
+      c.dy[count] = dy;
+      c.dz[count] = dz;
+      c.ri[count] = s.radius[i];
+      c.rj[count] = s.radius[partner];
       count += upper & (dx * dx + dy * dy + dz * dz < reach * reach);
     }
-    if (law.frictional) std::fill(out.history + 3 * first, out.history + 3 * (first + s.k), T(0));
-    T* sums = partial + 8 * i;
-    std::fill(sums, sums + 8, T(0));
-    for (int64_t t = 0; t < count; ++t) {
-      int64_t slot = touching[t], j = s.idx[slot];
-      Result<T> r{};
-      PairResult<T>& kept = slots.results[stored];
-      if (!GrainPair(law, s, i, j, law.frictional ? s.history + 3 * slot : zero, r, kept.overlap, kept.energy,
-                     kept.virial, strain))
-        continue;
-      T lever = s.radius[i] - T(0.5) * kept.overlap;
-      for (int c = 0; c < 3; ++c) {
-        sums[c] += r.force[c];
-        sums[3 + c] -= lever * r.moment[c];
-      }
-      if (s.energy) {
-        sums[6] += T(0.5) * kept.energy;
-        sums[7] += kept.virial;
-      }
-      if (law.frictional) std::copy(r.history, r.history + 3, out.history + 3 * slot);
-      int64_t mirror = MirrorSlot(s, j, i);
-      if (mirror < 0) continue;
-      slots.pair[mirror] = static_cast<int32_t>(stored++);
-      std::copy(r.force, r.force + 3, kept.force);
-      std::copy(r.moment, r.moment + 3, kept.moment);
-      std::copy(r.history, r.history + 3, kept.history);
+    if (law.frictional) std::fill(out.history + 3 * i * s.k, out.history + 3 * (i + 1) * s.k, T(0));
+  }
+  bool damped = law.damping != kUndamped;
+  for (int64_t t = 0; t < count; ++t) {
+    int64_t i = c.row[t], j = s.idx[c.slot[t]];
+    if (damped) {
+      c.inverse_mi[t] = s.inverse_mass[i];
+      c.inverse_mj[t] = s.inverse_mass[j];
     }
+    if (s.velocity != nullptr) {
+      c.vx[t] = s.velocity[3 * i] - s.velocity[3 * j];
+      c.vy[t] = s.velocity[3 * i + 1] - s.velocity[3 * j + 1];
+      c.vz[t] = s.velocity[3 * i + 2] - s.velocity[3 * j + 2];
+    }
+  }
+  NormalParts(law, s.energy, count, c);
+  std::fill(partial + 8 * begin, partial + 8 * end, T(0));
+  T strain = 0;
+  int64_t stored = begin * s.k;
+  for (int64_t t = 0; t < count; ++t) {
+    if (!(c.overlap[t] > 0)) continue;
+    int64_t slot = c.slot[t], i = c.row[t], j = s.idx[slot];
+    Result<T> r{};
+    const T normal[3] = {c.nx[t], c.ny[t], c.nz[t]};
+    for (int k = 0; k < 3; ++k) r.force[k] = c.f_n[t] * normal[k];
+    if (law.frictional) {
+      T spin[3], spin_j[3];
+      const T v_rel[3] = {c.vx[t], c.vy[t], c.vz[t]};
+      Spin(s, i, spin);
+      Spin(s, j, spin_j);
+      for (int k = 0; k < 3; ++k) spin[k] += spin_j[k];
+      Tangential(law, normal, c.a[t], c.f_n[t], c.eta[t], v_rel, spin, s.history + 3 * slot, r);
+      std::copy(r.history, r.history + 3, out.history + 3 * slot);
+    }
+    T* sums = partial + 8 * i;
+    T lever = s.radius[i] - T(0.5) * c.overlap[t];
+    for (int k = 0; k < 3; ++k) {
+      sums[k] += r.force[k];
+      sums[3 + k] -= lever * r.moment[k];
+    }
+    T virial = T(0.5) * r.force[1] * c.dy[t];
+    if (s.energy) {
+      sums[6] += T(0.5) * c.energy[t];
+      sums[7] += virial;
+      strain = std::max(strain, c.overlap[t] / c.r_eff[t]);
+    }
+    int64_t mirror = MirrorSlot(s, j, i);
+    if (mirror < 0) continue;
+    slots.pair[mirror] = static_cast<int32_t>(stored);
+    PairResult<T>& kept = slots.results[stored++];
+    std::copy(r.force, r.force + 3, kept.force);
+    std::copy(r.moment, r.moment + 3, kept.moment);
+    std::copy(r.history, r.history + 3, kept.history);
+    kept.overlap = c.overlap[t];
+    kept.energy = c.energy[t];
+    kept.virial = virial;
   }
   return strain;
 }
@@ -451,7 +577,8 @@ template <typename T>
 ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int64_t wall, int64_t energy,
                  Buffers& in, Results& res) {
   const T* q = In<T>(in.params);
-  Law<T> law{q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[6] > 0 ? T(1) / q[6] : T(0), damping, frictional != 0};
+  Law<T> law{q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[6] > 0 ? T(1) / q[6] : T(0), damping, frictional != 0,
+             DampingFactor(damping, q[3])};
   auto rows = in.idx.dimensions(), body_rows = in.body_idx.dimensions();
   Scene<T> s{In<T>(in.position), In<T>(in.velocity), In<T>(in.angular_velocity), In<T>(in.radius), In<T>(in.inverse_mass),
              In<T>(in.member_inverse_mass), in.idx.typed_data(), in.body_idx.typed_data(), In<T>(in.history),
