@@ -20,6 +20,10 @@ Then, in jaxwave only:
   (``jaxwave.differentiable.forward_gradient``, what ``invert_material`` uses).
 
     python examples/bench_vs_lammps.py [--quick] [--column seed-1000Pa] [--duration 4e-3] [--repeat 2]
+
+jaxwave runs as a user runs it: its C++ contact kernel on the CPU, both
+cores. ``JAXWAVE_KERNEL=xla`` runs the same cases on the pure-JAX kernel;
+``taskset -c 0`` pins everything to one core.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ import numpy as np
 
 import jaxwave as jw
 from jaxwave.differentiable import forward_gradient, wave_speed_fn
+from jaxwave.engine import native
 from jaxwave.pulse import pulses
 from jaxwave.wavespeed import arrival_times, speed_fit
 from jaxwave.lammps import run_pulse_deck
@@ -153,7 +158,8 @@ def main():
     n, steps = column.n_particles, int(round(args.duration / DT))
     print(f"{args.column}: {n} particles, {steps} steps of 1 us, damped 1 mm P pulse (viscoelastic, "
           f"c = {DAMPING:g} 1/(m s)), bins every {RECORD_EVERY} steps, f64; {os.cpu_count()} cores; "
-          f"jax {jax.__version__}; best of {args.repeat}\n")
+          f"jax {jax.__version__}; contact kernel: {'C++' if native.available() else 'XLA'} "
+          f"(JAXWAVE_KERNEL=xla for the pure-JAX one); best of {args.repeat}\n")
     report = {"column": args.column, "n_particles": n, "steps": steps}
     if args.only in (None, "pulses"):
         best = pulse_rows(column, args.duration, args.repeat)
