@@ -138,7 +138,7 @@ def test_derivatives_are_the_xla_kernels(top):
     tangent = jnp.asarray(np.random.default_rng(1).normal(0.0, 1e-7, x.shape))
     primal_n, jvp_n = jax.jvp(lambda e, p: force_of(compiled, e, p), (0.0, x), (1.0, tangent))
     primal_x, jvp_x = jax.jvp(lambda e, p: force_of(contact_forces, e, p), (0.0, x), (1.0, tangent))
-    np.testing.assert_allclose(primal_n, primal_x, rtol=0, atol=1e-12 * float(jnp.abs(primal_x).max()))
+    np.testing.assert_array_equal(primal_n, primal_x)   # differentiated, the values are the XLA kernel's too
     np.testing.assert_array_equal(jvp_n, jvp_x)
     grad_n = jax.grad(lambda p: jnp.sum(force_of(compiled, 0.0, p) ** 2))(x)
     grad_x = jax.grad(lambda p: jnp.sum(force_of(contact_forces, 0.0, p) ** 2))(x)

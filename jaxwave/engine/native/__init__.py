@@ -1,13 +1,14 @@
-"""The grain-row contact kernel compiled for the CPU, as an XLA custom call.
+"""The contact kernel compiled for the CPU, as one XLA custom call.
 
-``grain_rows.cc`` evaluates what :func:`jaxwave.engine.forces._grain_rows`
-does (every grain's row of partner slots, each pair from both sides, each
-side keeping its own Mindlin history) in one pass per row that skips the
-slots that do not touch, split over XLA's intra-op threads. Its
-derivatives are the XLA kernel's: :func:`rows_fn` wraps it in a
-``jax.custom_jvp`` whose rule runs the XLA kernel's JVP, so forward and
-reverse mode see the same derivatives as before, and the primal values
-stay the custom call's.
+``contacts.cc`` computes what :func:`jaxwave.engine.forces.contact_forces`
+does (grain rows, the floor, the rigid-body member rows): each grain pair
+once, from its lower-index side, read back negated by the other row (the
+two history copies stay exact opposites), partners that do not touch
+skipped, the rows split over XLA's intra-op threads with every sum in a
+fixed order. Its derivatives are the XLA kernel's:
+:func:`contact_forces_fn` wraps it in a ``jax.custom_jvp`` whose rule is
+the XLA kernel's JVP, so forward and reverse mode are those of the
+pure-JAX code, values included.
 
 The source is compiled on first use with the machine's C++ compiler
 against the running jaxlib's FFI headers and kept in the cache directory
@@ -153,7 +154,10 @@ def contact_forces_fn(reference: Callable) -> Callable:
     """``contacts(material, kernel, inputs, radius, mass, member_inverse_mass,
     with_energy)``: the fields of ``reference``'s result (a tuple) from the
     custom call, with the derivatives of ``reference``
-    (:func:`jaxwave.engine.forces.contact_forces`)."""
+    (:func:`jaxwave.engine.forces.contact_forces`). Differentiated, the
+    whole contact computation is ``reference``'s, values and tangents: XLA
+    fuses a JVP with its own primal, and the custom call beside it made
+    gradients 1.2-2.3x slower."""
 
     def contacts(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
         @jax.custom_jvp
@@ -164,7 +168,7 @@ def contact_forces_fn(reference: Callable) -> Callable:
         def _jvp(primals, tangents):
             def xla(material, inputs, radius, mass, member_inverse_mass):
                 return tuple(reference(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy))
-            return native(*primals), jax.jvp(xla, primals, tangents)[1]
+            return jax.jvp(xla, primals, tangents)
 
         return native(material, inputs, radius, mass, member_inverse_mass)
 
