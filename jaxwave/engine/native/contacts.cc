@@ -173,9 +173,9 @@ struct PairResult {
   T force[3], moment[3], history[3], overlap, energy, virial;
 };
 
-// Pass A's results: rows [b, e) keep theirs contiguously from results[b K];
-// pair[slot] indexes the result of the slot's pair, for both of its slots
-// (-1: the partners do not touch).
+// Pass A's results for the partner rows: rows [b, e) keep theirs
+// contiguously from results[b K]; for a slot (j, i < j), pair[slot]
+// indexes the result of the pair (i, j) (-1: they do not touch).
 template <typename T>
 struct Slots {
   PairResult<T>* results;
@@ -185,38 +185,6 @@ struct Slots {
 template <typename T>
 inline void Spin(const Scene<T>& s, int64_t i, T* out) {
   for (int c = 0; c < 3; ++c) out[c] = s.radius[i] * s.angular_velocity[3 * i + c];
-}
-
-// Grain i against grain j, seen from i (history: i's copy); false if they do not touch.
-template <typename T>
-bool GrainPair(const Law<T>& law, const Scene<T>& s, int64_t i, int64_t j, const T* history, Result<T>& r,
-               T& overlap, T& energy, T& virial, T& strain) {
-  const T *xi = s.position + 3 * i, *xj = s.position + 3 * j;
-  T dr[3] = {MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), xi[1] - xj[1], MinimumImage(xi[2] - xj[2], law.width, law.inverse_width)};
-  T reach = s.radius[i] + s.radius[j], dist2 = Dot(dr, dr);
-  if (!(dist2 < reach * reach)) return false;   // apart: no square root
-  T dist = std::sqrt(dist2);
-  overlap = reach - dist;
-  if (!(overlap > 0)) return false;
-  T inv_dist = T(1) / dist;
-  T normal[3] = {dr[0] * inv_dist, dr[1] * inv_dist, dr[2] * inv_dist};
-  T r_eff = s.radius[i] * s.radius[j] / (s.radius[i] + s.radius[j]);
-  T m_eff = law.damping != kUndamped ? T(1) / (s.inverse_mass[i] + s.inverse_mass[j]) : T(0);
-  T v_rel[3] = {0, 0, 0}, spin[3] = {0, 0, 0}, spin_j[3];
-  if (s.velocity != nullptr)
-    for (int c = 0; c < 3; ++c) v_rel[c] = s.velocity[3 * i + c] - s.velocity[3 * j + c];
-  if (law.frictional) {
-    Spin(s, i, spin);
-    Spin(s, j, spin_j);
-    for (int c = 0; c < 3; ++c) spin[c] += spin_j[c];
-  }
-  Evaluate(law, normal, overlap, r_eff, m_eff, v_rel, spin, history, r);
-  if (s.energy) {
-    energy = HertzEnergy(law, overlap, r_eff);
-    virial = T(0.5) * r.force[1] * dr[1];
-    strain = std::max(strain, overlap / r_eff);
-  }
-  return true;
 }
 
 // The slot of row j that holds i, or -1.
