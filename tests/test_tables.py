@@ -245,20 +245,21 @@ def test_two_sweep_processes_on_one_table_one_is_refused_and_a_killed_one_is_tak
     assert len(rows) == 400 and len(read_table(table)) == 400 and duplicate_rows(read_table(table)) == []
 
 
-def _ctrl_c_as_in_a_terminal():
-    """In the child before exec: SIGINT delivered and handled by default, as
-    from a shell. A test worker's own disposition or mask (set by whatever
-    ran in it before, e.g. a Dask cluster's threads) is inherited across
-    exec, and an ignored or blocked SIGINT would never reach the sweep."""
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# SIGINT delivered and handled as from a shell: a test worker's own SIGINT
+# disposition or mask (left by whatever ran in it before) is inherited across
+# exec, and an ignored or blocked SIGINT would never reach the sweep.
+CTRL_C_AS_FROM_A_SHELL = """
+import signal
+signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+signal.signal(signal.SIGINT, signal.default_int_handler)
+"""
 
 
 def test_a_real_ctrl_c_keeps_the_finished_rows_says_how_to_resume_and_frees_the_table(tmp_path, fake_pulses,
                                                                                        no_estimates):
     column, amplitudes, script = _race(tmp_path, 100)
-    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, preexec_fn=_ctrl_c_as_in_a_terminal)
+    child = subprocess.Popen([sys.executable, "-c", CTRL_C_AS_FROM_A_SHELL + script], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
     for _ in range(3):
         assert child.stdout.readline().strip() == "running"
     child.send_signal(signal.SIGINT)
