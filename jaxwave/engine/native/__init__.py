@@ -156,8 +156,8 @@ def contact_forces_fn(reference: Callable) -> Callable:
     custom call, with the derivatives of ``reference``
     (:func:`jaxwave.engine.forces.contact_forces`). Differentiated, the
     whole contact computation is ``reference``'s, values and tangents: XLA
-    fuses a JVP with its own primal, and the custom call beside it made
-    gradients 1.2-2.3x slower."""
+    fuses a JVP with its own primal (custom-call values with these tangents
+    cost 1.2-2.3x more)."""
 
     def contacts(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
         @jax.custom_jvp
