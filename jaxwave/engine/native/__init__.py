@@ -54,8 +54,8 @@ def requested_kernel(environ=None) -> str:
 
 
 def _compile_command(compiler: str, output: Path) -> list[str]:
-    return [compiler, "-O3", "-fno-math-errno", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}", str(SOURCE),
-            "-o", str(output)]
+    return [compiler, "-O3", "-fno-math-errno", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC",
+            f"-I{jax.ffi.include_dir()}", str(SOURCE), "-o", str(output)]
 
 
 def library_file(compiler: str) -> Path:

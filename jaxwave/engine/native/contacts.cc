@@ -79,13 +79,22 @@ T DampingFactor(int64_t damping, T c) {
   return -T(2) * std::sqrt(T(5) / T(6)) * log_e / std::sqrt(T(M_PI) * T(M_PI) + log_e * log_e);
 }
 
-// eta_n (kg/s) of a touching contact (contact_law.normal_damping_coefficient).
+// eta_n (kg/s) of a touching contact (contact_law.normal_damping_coefficient)
+// for one damping model.
+template <typename T, int64_t kDamping>
+inline T DashpotOf(const Law<T>& law, T a, T m_eff) {
+  T k_n = (T(4) / T(3)) * law.e_eff * a;
+  if constexpr (kDamping == kViscoelastic) return law.c * a * m_eff;
+  if constexpr (kDamping == kTsuji) return law.damping_factor * std::sqrt(m_eff * k_n);
+  if constexpr (kDamping == kRestitution) return law.damping_factor * std::sqrt(T(1.5) * k_n * m_eff);
+  return T(0);
+}
+
 template <typename T>
 inline T NormalDamping(const Law<T>& law, T a, T m_eff) {
-  T k_n = (T(4) / T(3)) * law.e_eff * a;
-  if (law.damping == kViscoelastic) return law.c * a * m_eff;
-  if (law.damping == kTsuji) return law.damping_factor * std::sqrt(m_eff * k_n);
-  return law.damping_factor * std::sqrt(T(1.5) * k_n * m_eff);
+  if (law.damping == kViscoelastic) return DashpotOf<T, kViscoelastic>(law, a, m_eff);
+  if (law.damping == kTsuji) return DashpotOf<T, kTsuji>(law, a, m_eff);
+  return DashpotOf<T, kRestitution>(law, a, m_eff);
 }
 
 // One touching contact seen from i's side: the force on i (N), n x F_t
@@ -224,7 +233,6 @@ void NormalLoop(const Law<T>& law, int64_t count, Candidates<T>& c) {
   T *__restrict ov = c.overlap.data(), *__restrict re = c.r_eff.data(), *__restrict ca = c.a.data();
   T *__restrict fn = c.f_n.data(), *__restrict eta = c.eta.data(), *__restrict u = c.energy.data();
   const T stiffness = (T(4) / T(3)) * law.e_eff, energy_scale = (T(8) / T(15)) * law.e_eff;
-  const T dashpot = law.c, factor = law.damping_factor;
 #pragma GCC ivdep   // the arrays are distinct (GCC does not read restrict on locals)
   for (int64_t t = 0; t < count; ++t) {
     T dist = std::sqrt(dx[t] * dx[t] + dy[t] * dy[t] + dz[t] * dz[t]);
@@ -237,11 +245,7 @@ void NormalLoop(const Law<T>& law, int64_t count, Candidates<T>& c) {
     T f = stiffness * a * overlap;
     T e = 0;
     if constexpr (kDamping != kUndamped) {
-      T m_eff = T(1) / (imi[t] + imj[t]);
-      T k_n = stiffness * a;
-      if constexpr (kDamping == kViscoelastic) e = dashpot * a * m_eff;
-      if constexpr (kDamping == kTsuji) e = factor * std::sqrt(m_eff * k_n);
-      if constexpr (kDamping == kRestitution) e = factor * std::sqrt(T(1.5) * k_n * m_eff);
+      e = DashpotOf<T, kDamping>(law, a, T(1) / (imi[t] + imj[t]));
       f -= e * (vx[t] * n0 + vy[t] * n1 + vz[t] * n2);
     }
     nx[t] = n0;
