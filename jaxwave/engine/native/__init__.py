@@ -1,11 +1,12 @@
 """The contact kernel compiled for the CPU, as one XLA custom call.
 
 ``contacts.cc`` computes what :func:`jaxwave.engine.forces.contact_forces`
-does (grain rows, the floor, the rigid-body member rows): each grain pair
-once, from its lower-index side, read back negated by the other row (the
-two history copies stay exact opposites), partners that do not touch
-skipped, the rows split over XLA's intra-op threads with every sum in a
-fixed order. Its derivatives are the XLA kernel's:
+does (grain rows, the floor, the rigid-body member rows): each row
+evaluates every partner it touches from its own side, as the XLA kernel
+does (the arithmetic is antisymmetric term by term, so a pair's two
+evaluations and its two history copies are exact opposites), partners that
+do not touch skipped, the rows split over XLA's intra-op threads with every
+sum in a fixed order. Its derivatives are the XLA kernel's:
 :func:`contact_forces_fn` wraps it in a ``jax.custom_jvp`` whose rule is
 the XLA kernel's JVP, so forward and reverse mode are those of the
 pure-JAX code, values included.

@@ -2,12 +2,12 @@
 // CPU as one XLA custom call: grain rows, the floor and the rigid-body member
 // rows.
 //
-// A grain pair (i, j) sits in both grains' rows. It is evaluated once, from
-// the side of the lower index (pass A), and the higher one reads the result
-// back from the partner's row, negated (pass B): the two history copies are
-// exact opposites, as in the XLA kernel. Rows are split into blocks over
-// XLA's intra-op threads; every output is a fixed-order sum, so the result
-// does not depend on the threads. The contact law follows
+// A grain pair (i, j) sits in both grains' rows, and each row evaluates it
+// from its own side, as the XLA kernel does: the arithmetic is antisymmetric
+// term by term, so the two evaluations are exact opposites and so are the
+// two history copies. A row needs no other row's results: rows are split
+// into blocks over XLA's intra-op threads, each summed in slot order, so the
+// result does not depend on the threads. The contact law follows
 // jaxwave/engine/contact_law.py term by term; the derivatives are the XLA
 // kernel's (jaxwave/engine/native/__init__.py).
 
@@ -176,32 +176,9 @@ struct Outputs {
   T *force, *torque, *history, *wall_history, *body_history, *pair_energy, *wall_energy, *virial;
 };
 
-// One grain pair's result from pass A, from the side of its lower index.
-template <typename T>
-struct PairResult {
-  T force[3], moment[3], history[3], overlap, energy, virial;
-};
-
-// Pass A's results for the partner rows: rows [b, e) keep theirs
-// contiguously from results[b K]; for a slot (j, i < j), pair[slot]
-// indexes the result of the pair (i, j) (-1: they do not touch).
-template <typename T>
-struct Slots {
-  PairResult<T>* results;
-  int32_t* pair;
-};
-
 template <typename T>
 inline void Spin(const Scene<T>& s, int64_t i, T* out) {
   for (int c = 0; c < 3; ++c) out[c] = s.radius[i] * s.angular_velocity[3 * i + c];
-}
-
-// The slot of row j that holds i, or -1.
-template <typename T>
-int64_t MirrorSlot(const Scene<T>& s, int64_t j, int64_t i) {
-  for (int64_t other = j * s.k; other < (j + 1) * s.k; ++other)
-    if (s.idx[other] == i) return other;
-  return -1;
 }
 
 // The grain pairs a block of rows evaluates: filled by the scan (slot,
@@ -276,98 +253,6 @@ void NormalParts(const Law<T>& law, bool energy, int64_t count, Candidates<T>& c
   }
 }
 
-// Pass A: rows [begin, end). The slots (i, j > i) that touch are found
-// without branches, their normal parts evaluated together (NormalParts),
-// then each, in row and slot order, adds to row i's partial sums (force,
-// torque, pair energy, virial: 8 per row) and writes row i's new history;
-// its result is kept for row j, whose slot holding i points to it.
-// Returns their largest strain.
-template <typename T>
-T PassA(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, T* partial,
-        int64_t begin, int64_t end) {
-  thread_local Candidates<T> c;
-  c.reserve((end - begin) * s.k);
-  int64_t count = 0;
-  for (int64_t i = begin; i < end; ++i) {
-    const T* xi = s.position + 3 * i;
-    for (int64_t slot = i * s.k; slot < (i + 1) * s.k; ++slot) {
-      int64_t j = s.idx[slot];
-      if (j >= s.n) break;   // a row holds its partners first, then pads
-      bool upper = j > i;
-      int64_t partner = upper ? j : i;
-      const T* xj = s.position + 3 * partner;
-      T dx = MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), dy = xi[1] - xj[1];
-      T dz = MinimumImage(xi[2] - xj[2], law.width, law.inverse_width);
-      T reach = s.radius[i] + s.radius[partner];
-      c.slot[count] = slot;
-      c.row[count] = i;
-      c.dx[count] = dx;
-      c.dy[count] = dy;
-      c.dz[count] = dz;
-      c.ri[count] = s.radius[i];
-      c.rj[count] = s.radius[partner];
-      count += upper & (dx * dx + dy * dy + dz * dz < reach * reach);
-    }
-    if (law.frictional) std::fill(out.history + 3 * i * s.k, out.history + 3 * (i + 1) * s.k, T(0));
-  }
-  bool damped = law.damping != kUndamped;
-  for (int64_t t = 0; t < count; ++t) {
-    int64_t i = c.row[t], j = s.idx[c.slot[t]];
-    if (damped) {
-      c.inverse_mi[t] = s.inverse_mass[i];
-      c.inverse_mj[t] = s.inverse_mass[j];
-    }
-    if (s.velocity != nullptr) {
-      c.vx[t] = s.velocity[3 * i] - s.velocity[3 * j];
-      c.vy[t] = s.velocity[3 * i + 1] - s.velocity[3 * j + 1];
-      c.vz[t] = s.velocity[3 * i + 2] - s.velocity[3 * j + 2];
-    }
-  }
-  NormalParts(law, s.energy, count, c);
-  std::fill(partial + 8 * begin, partial + 8 * end, T(0));
-  T strain = 0;
-  int64_t stored = begin * s.k;
-  for (int64_t t = 0; t < count; ++t) {
-    if (!(c.overlap[t] > 0)) continue;
-    int64_t slot = c.slot[t], i = c.row[t], j = s.idx[slot];
-    Result<T> r{};
-    const T normal[3] = {c.nx[t], c.ny[t], c.nz[t]};
-    for (int k = 0; k < 3; ++k) r.force[k] = c.f_n[t] * normal[k];
-    if (law.frictional) {
-      T spin[3], spin_j[3];
-      const T v_rel[3] = {c.vx[t], c.vy[t], c.vz[t]};
-      Spin(s, i, spin);
-      Spin(s, j, spin_j);
-      for (int k = 0; k < 3; ++k) spin[k] += spin_j[k];
-      Tangential(law, normal, c.a[t], c.f_n[t], c.eta[t], v_rel, spin, s.history + 3 * slot, r);
-      std::copy(r.history, r.history + 3, out.history + 3 * slot);
-    }
-    T* sums = partial + 8 * i;
-    T lever = s.radius[i] - T(0.5) * c.overlap[t];
-    for (int k = 0; k < 3; ++k) {
-      sums[k] += r.force[k];
-      sums[3 + k] -= lever * r.moment[k];
-    }
-    T virial = T(0.5) * r.force[1] * c.dy[t];
-    if (s.energy) {
-      sums[6] += T(0.5) * c.energy[t];
-      sums[7] += virial;
-      strain = std::max(strain, c.overlap[t] / c.r_eff[t]);
-    }
-    int64_t mirror = MirrorSlot(s, j, i);
-    if (mirror < 0) continue;
-    slots.pair[mirror] = static_cast<int32_t>(stored);
-    PairResult<T>& kept = slots.results[stored++];
-    std::copy(r.force, r.force + 3, kept.force);
-    std::copy(r.moment, r.moment + 3, kept.moment);
-    std::copy(r.history, r.history + 3, kept.history);
-    kept.overlap = c.overlap[t];
-    kept.energy = c.energy[t];
-    kept.virial = virial;
-  }
-  return strain;
-}
-
 // The floor y = 0 on grain i (R_eff = R_i, m_eff = m_i): adds its force and
 // torque to the row's sums; returns its normal force.
 template <typename T>
@@ -396,40 +281,91 @@ T Wall(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t i, T
   return r.normal_force;
 }
 
-// Pass B: rows [begin, end) from their partial sums, adding without
-// branches each slot (i, j < i) from its pair's result, negated (the zero
-// result where the pair does not touch), and writing its history; the pads'
-// history is zero. The floor's normal force on each grain goes into
-// wall_normal; returns the floor's largest strain.
+// The touching partners of rows [begin, end), in row and slot order, into
+// c (slot, row, displacement, radii, masses, relative velocity): found
+// without branches. Zeroes the rows' histories; returns how many.
 template <typename T>
-T PassB(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, const Slots<T>& slots, const T* partial,
-        T* wall_normal, int64_t begin, int64_t end) {
-  T strain = 0;
-  const PairResult<T> none{};
+int64_t Touching(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t begin, int64_t end,
+                 Candidates<T>& c) {
+  c.reserve((end - begin) * s.k);
+  int64_t count = 0;
   for (int64_t i = begin; i < end; ++i) {
-    T sums[8];
-    std::copy(partial + 8 * i, partial + 8 * i + 8, sums);
-    int64_t slot = i * s.k;
-    for (; slot < (i + 1) * s.k && s.idx[slot] < s.n; ++slot) {
-      int64_t pair = slots.pair[slot];
-      slots.pair[slot] = -1;   // left as it was found, for the next call
-      const PairResult<T>& r = pair >= 0 ? slots.results[pair] : none;
-      for (int c = 0; c < 3; ++c) sums[c] -= r.force[c];
+    const T* xi = s.position + 3 * i;
+    for (int64_t slot = i * s.k; slot < (i + 1) * s.k; ++slot) {
+      int64_t j = s.idx[slot];
+      if (j >= s.n) break;   // a row holds its partners first, then pads
+      const T* xj = s.position + 3 * j;
+      T dx = MinimumImage(xi[0] - xj[0], law.width, law.inverse_width), dy = xi[1] - xj[1];
+      T dz = MinimumImage(xi[2] - xj[2], law.width, law.inverse_width);
+      T reach = s.radius[i] + s.radius[j];
+      c.slot[count] = slot;
+      c.row[count] = i;
+      c.dx[count] = dx;
+      c.dy[count] = dy;
+      c.dz[count] = dz;
+      c.ri[count] = s.radius[i];
+      c.rj[count] = s.radius[j];
+      count += (j != i) & (dx * dx + dy * dy + dz * dz < reach * reach);
+    }
+    if (law.frictional) std::fill(out.history + 3 * i * s.k, out.history + 3 * (i + 1) * s.k, T(0));
+  }
+  bool damped = law.damping != kUndamped;
+  for (int64_t t = 0; t < count; ++t) {
+    int64_t i = c.row[t], j = s.idx[c.slot[t]];
+    if (damped) {
+      c.inverse_mi[t] = s.inverse_mass[i];
+      c.inverse_mj[t] = s.inverse_mass[j];
+    }
+    if (s.velocity != nullptr) {
+      c.vx[t] = s.velocity[3 * i] - s.velocity[3 * j];
+      c.vy[t] = s.velocity[3 * i + 1] - s.velocity[3 * j + 1];
+      c.vz[t] = s.velocity[3 * i + 2] - s.velocity[3 * j + 2];
+    }
+  }
+  return count;
+}
+
+// Rows [begin, end): every touching partner's contact (normal part
+// vectorised over the block, then the tangential part), summed in slot
+// order, then the floor. Returns the largest strain.
+template <typename T>
+T Rows(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, T* wall_normal, int64_t begin, int64_t end) {
+  thread_local Candidates<T> c;
+  int64_t count = Touching(law, s, out, begin, end, c);
+  NormalParts(law, s.energy, count, c);
+  T strain = 0;
+  int64_t t = 0;
+  for (int64_t i = begin; i < end; ++i) {
+    T sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    T spin_i[3];
+    if (law.frictional) Spin(s, i, spin_i);
+    for (; t < count && c.row[t] == i; ++t) {
+      if (!(c.overlap[t] > 0)) continue;
+      int64_t slot = c.slot[t], j = s.idx[slot];
+      Result<T> r{};
+      const T normal[3] = {c.nx[t], c.ny[t], c.nz[t]};
+      for (int k = 0; k < 3; ++k) r.force[k] = c.f_n[t] * normal[k];
       if (law.frictional) {
-        T lever = s.radius[i] - T(0.5) * r.overlap;
-        for (int c = 0; c < 3; ++c) sums[3 + c] -= lever * r.moment[c];
-        if (s.idx[slot] < i)
-          for (int c = 0; c < 3; ++c) out.history[3 * slot + c] = -r.history[c];
+        T spin[3];
+        const T v_rel[3] = {c.vx[t], c.vy[t], c.vz[t]};
+        Spin(s, j, spin);
+        for (int k = 0; k < 3; ++k) spin[k] = spin_i[k] + spin[k];
+        Tangential(law, normal, c.a[t], c.f_n[t], c.eta[t], v_rel, spin, s.history + 3 * slot, r);
+        std::copy(r.history, r.history + 3, out.history + 3 * slot);
+        T lever = s.radius[i] - T(0.5) * c.overlap[t];
+        for (int k = 0; k < 3; ++k) sums[3 + k] -= lever * r.moment[k];
       }
+      for (int k = 0; k < 3; ++k) sums[k] += r.force[k];
       if (s.energy) {
-        sums[6] += T(0.5) * r.energy;
-        sums[7] += r.virial;
+        sums[6] += T(0.5) * c.energy[t];
+        sums[7] += T(0.5) * r.force[1] * c.dy[t];
+        strain = std::max(strain, c.overlap[t] / c.r_eff[t]);
       }
     }
     wall_normal[i] = s.wall ? Wall(law, s, out, i, sums, &strain) : T(0);
-    for (int c = 0; c < 3; ++c) out.force[3 * i + c] = sums[c];
+    for (int k = 0; k < 3; ++k) out.force[3 * i + k] = sums[k];
     if (law.frictional)
-      for (int c = 0; c < 3; ++c) out.torque[3 * i + c] = sums[3 + c];
+      for (int k = 0; k < 3; ++k) out.torque[3 * i + k] = sums[3 + k];
     if (s.energy) {
       out.pair_energy[i] = sums[6];
       out.virial[i] = sums[7];
@@ -574,23 +510,10 @@ ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int
     return ffi::Error::InvalidArgument("contacts: friction or damping needs velocities");
   Outputs<T> out{Out<T>(res.force), Out<T>(res.torque), Out<T>(res.history), Out<T>(res.wall_history),
                  Out<T>(res.body_history), Out<T>(res.pair_energy), Out<T>(res.wall_energy), Out<T>(res.virial)};
-  int64_t n_slots = s.n * s.k;
-  thread_local std::vector<PairResult<T>> results;
-  thread_local std::vector<int32_t> pair;
-  thread_local std::vector<T> wall_normals, partial;
-  results.resize(n_slots);
-  if (static_cast<int64_t>(pair.size()) != n_slots) pair.assign(n_slots, -1);   // pass B leaves it all -1
+  thread_local std::vector<T> wall_normals;
   wall_normals.resize(s.n);
-  partial.resize(8 * s.n);
-  T* partial_sums = partial.data();   // this thread's: the pool's threads have their own thread_locals
-  Slots<T> slots{results.data(), pair.data()};
-  T* wall_normal = wall_normals.data();
-  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) {
-    return PassA(law, s, out, slots, partial_sums, b, e);
-  });
-  strain = std::max(strain, InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) {
-    return PassB(law, s, out, slots, partial_sums, wall_normal, b, e);
-  }));
+  T* wall_normal = wall_normals.data();   // this thread's: the pool's threads have their own thread_locals
+  T strain = InBlocks<T>(pool, s.n, [&](int64_t b, int64_t e) { return Rows(law, s, out, wall_normal, b, e); });
   T wall_force = 0;
   for (int64_t i = 0; i < s.n; ++i) wall_force += wall_normal[i];
   strain = std::max(strain, Members(law, s, out));
