@@ -55,8 +55,10 @@ def requested_kernel(environ=None) -> str:
 
 
 def _compile_command(compiler: str, output: Path) -> list[str]:
-    return [compiler, "-O3", "-fno-math-errno", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC",
-            f"-I{jax.ffi.include_dir()}", str(SOURCE), "-o", str(output)]
+    # -fno-trapping-math lets the Mindlin loop compute both sides of a select
+    # (it changes no value); -ffp-contract=off keeps a * b + c two roundings.
+    return [compiler, "-O3", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=off", "-std=c++17",
+            "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}", str(SOURCE), "-o", str(output)]
 
 
 def library_file(compiler: str) -> Path:

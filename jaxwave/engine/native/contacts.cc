@@ -105,13 +105,14 @@ struct Result {
 };
 
 // contact_law.mindlin_force on a touching contact whose normal force f_n,
-// contact radius a and dashpot eta_n are known: adds F_t to out.force and
-// writes n x F_t and the new history. normal: unit, from the partner to i;
-// v_rel = v_i - v_j; spin = R_i w_i + R_j w_j.
-template <typename T>
+// contact radius a and dashpot eta_n are known: writes F_t, n x F_t and the
+// new history (m). normal: unit, from the partner to i; v_rel = v_i - v_j;
+// spin = R_i w_i + R_j w_j. Without branches (the sliding case is a
+// select), so that a loop of it vectorises; kDamped: a tangential dashpot.
+template <typename T, bool kDamped>
 inline void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
-                       const T* history, Result<T>& out) {
-  T rot[3], v_t[3], projected[3], f_t[3];
+                       const T* history, T* f_t, T* moment, T* xi) {
+  T rot[3], v_t[3], projected[3];
   Cross(spin, normal, rot);
   T cv[3] = {v_rel[0] - rot[0], v_rel[1] - rot[1], v_rel[2] - rot[2]};
   T cv_n = Dot(cv, normal);
@@ -120,24 +121,23 @@ inline void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, co
   T h_n = Dot(history, normal);
   for (int c = 0; c < 3; ++c) projected[c] = history[c] - h_n * normal[c];
   T new_len2 = Dot(projected, projected);
-  T scale = new_len2 > 0 ? std::sqrt(old_len2 / new_len2) : T(0);
-  T* xi = out.history;
+  T scale = std::sqrt(old_len2 / new_len2);   // computed either way, then selected: no branch
+  scale = new_len2 > 0 ? scale : T(0);
   for (int c = 0; c < 3; ++c) xi[c] = scale * projected[c] + law.dt * v_t[c];
   T k_t = T(8) * law.g_eff * a;
   T eta_t = law.x_gamma_t * eta;
-  for (int c = 0; c < 3; ++c) f_t[c] = -k_t * xi[c] - (law.damping != kUndamped ? eta_t * v_t[c] : T(0));
+  for (int c = 0; c < 3; ++c) f_t[c] = kDamped ? -k_t * xi[c] - eta_t * v_t[c] : -k_t * xi[c];
   T f_len2 = Dot(f_t, f_t);
   T cap = law.mu * std::abs(f_n);
-  if (f_len2 > cap * cap) {
-    T ratio = cap / std::sqrt(f_len2);
-    T minus_compliance = T(-1) / k_t;
-    for (int c = 0; c < 3; ++c) {
-      f_t[c] *= ratio;
-      xi[c] = minus_compliance * (law.damping != kUndamped ? f_t[c] + eta_t * v_t[c] : f_t[c]);
-    }
+  bool sliding = f_len2 > cap * cap;
+  T ratio = cap / std::sqrt(f_len2), minus_compliance = T(-1) / k_t;   // used only when sliding
+  for (int c = 0; c < 3; ++c) {
+    T capped = f_t[c] * ratio;
+    T slip = minus_compliance * (kDamped ? capped + eta_t * v_t[c] : capped);
+    f_t[c] = sliding ? capped : f_t[c];
+    xi[c] = sliding ? slip : xi[c];
   }
-  Cross(normal, f_t, out.moment);
-  for (int c = 0; c < 3; ++c) out.force[c] += f_t[c];
+  Cross(normal, f_t, moment);
 }
 
 // contact_law.normal_force, then contact_law.mindlin_force with friction.
@@ -153,7 +153,13 @@ inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m
   }
   out.normal_force = f_n;
   for (int c = 0; c < 3; ++c) out.force[c] = f_n * normal[c];
-  if (law.frictional) Tangential(law, normal, a, f_n, eta, v_rel, spin, history, out);
+  if (!law.frictional) return;
+  T f_t[3];
+  if (law.damping != kUndamped)
+    Tangential<T, true>(law, normal, a, f_n, eta, v_rel, spin, history, f_t, out.moment, out.history);
+  else
+    Tangential<T, false>(law, normal, a, f_n, eta, v_rel, spin, history, f_t, out.moment, out.history);
+  for (int c = 0; c < 3; ++c) out.force[c] += f_t[c];
 }
 
 template <typename T>
@@ -188,11 +194,16 @@ struct Candidates {
   std::vector<int64_t> slot, row;
   std::vector<T> dx, dy, dz, ri, rj, inverse_mi, inverse_mj, vx, vy, vz;   // inputs
   std::vector<T> nx, ny, nz, overlap, r_eff, a, f_n, eta, energy;       // the normal part
-  void reserve(int64_t n) {
+  std::vector<T> spin[3], history[3];                                    // friction's inputs
+  std::vector<T> f_t[3], moment[3], new_history[3];                      // the tangential part
+  void reserve(int64_t n, bool frictional) {
     for (auto* v : {&slot, &row}) v->resize(n);
     for (auto* v : {&dx, &dy, &dz, &ri, &rj, &inverse_mi, &inverse_mj, &vx, &vy, &vz, &nx, &ny, &nz, &overlap,
                     &r_eff, &a, &f_n, &eta, &energy})
       v->resize(n);
+    if (frictional)
+      for (int c = 0; c < 3; ++c)
+        for (auto* v : {&spin[c], &history[c], &f_t[c], &moment[c], &new_history[c]}) v->resize(n);
   }
 };
 
@@ -253,6 +264,25 @@ void NormalParts(const Law<T>& law, bool energy, int64_t count, Candidates<T>& c
   }
 }
 
+// contact_law.mindlin_force of candidates [0, count) (their normal parts
+// known), elementwise in one loop, which the compiler vectorises.
+template <typename T, bool kDamped>
+void TangentialLoop(const Law<T>& law, int64_t count, Candidates<T>& c) {
+#pragma GCC ivdep   // the arrays are distinct
+  for (int64_t t = 0; t < count; ++t) {
+    const T normal[3] = {c.nx[t], c.ny[t], c.nz[t]}, v_rel[3] = {c.vx[t], c.vy[t], c.vz[t]};
+    const T spin[3] = {c.spin[0][t], c.spin[1][t], c.spin[2][t]};
+    const T history[3] = {c.history[0][t], c.history[1][t], c.history[2][t]};
+    T f_t[3], moment[3], xi[3];
+    Tangential<T, kDamped>(law, normal, c.a[t], c.f_n[t], c.eta[t], v_rel, spin, history, f_t, moment, xi);
+    for (int k = 0; k < 3; ++k) {
+      c.f_t[k][t] = f_t[k];
+      c.moment[k][t] = moment[k];
+      c.new_history[k][t] = xi[k];
+    }
+  }
+}
+
 // The floor y = 0 on grain i (R_eff = R_i, m_eff = m_i): adds its force and
 // torque to the row's sums; returns its normal force.
 template <typename T>
@@ -282,12 +312,13 @@ T Wall(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t i, T
 }
 
 // The touching partners of rows [begin, end), in row and slot order, into
-// c (slot, row, displacement, radii, masses, relative velocity): found
-// without branches. Zeroes the rows' histories; returns how many.
+// c (slot, row, displacement, radii, masses, relative velocity, and with
+// friction the spins and histories): found without branches. Zeroes the
+// rows' histories; returns how many.
 template <typename T>
 int64_t Touching(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, int64_t begin, int64_t end,
                  Candidates<T>& c) {
-  c.reserve((end - begin) * s.k);
+  c.reserve((end - begin) * s.k, law.frictional);
   int64_t count = 0;
   for (int64_t i = begin; i < end; ++i) {
     const T* xi = s.position + 3 * i;
@@ -321,6 +352,15 @@ int64_t Touching(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, in
       c.vy[t] = s.velocity[3 * i + 1] - s.velocity[3 * j + 1];
       c.vz[t] = s.velocity[3 * i + 2] - s.velocity[3 * j + 2];
     }
+    if (law.frictional) {
+      T spin_i[3], spin_j[3];
+      Spin(s, i, spin_i);
+      Spin(s, j, spin_j);
+      for (int k = 0; k < 3; ++k) {
+        c.spin[k][t] = spin_i[k] + spin_j[k];
+        c.history[k][t] = s.history[3 * c.slot[t] + k];
+      }
+    }
   }
   return count;
 }
@@ -333,32 +373,28 @@ T Rows(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, T* wall_norm
   thread_local Candidates<T> c;
   int64_t count = Touching(law, s, out, begin, end, c);
   NormalParts(law, s.energy, count, c);
+  if (law.frictional && law.damping != kUndamped) TangentialLoop<T, true>(law, count, c);
+  else if (law.frictional) TangentialLoop<T, false>(law, count, c);
   T strain = 0;
   int64_t t = 0;
   for (int64_t i = begin; i < end; ++i) {
     T sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    T spin_i[3];
-    if (law.frictional) Spin(s, i, spin_i);
     for (; t < count && c.row[t] == i; ++t) {
       if (!(c.overlap[t] > 0)) continue;
-      int64_t slot = c.slot[t], j = s.idx[slot];
-      Result<T> r{};
-      const T normal[3] = {c.nx[t], c.ny[t], c.nz[t]};
-      for (int k = 0; k < 3; ++k) r.force[k] = c.f_n[t] * normal[k];
+      T force[3] = {c.f_n[t] * c.nx[t], c.f_n[t] * c.ny[t], c.f_n[t] * c.nz[t]};
       if (law.frictional) {
-        T spin[3];
-        const T v_rel[3] = {c.vx[t], c.vy[t], c.vz[t]};
-        Spin(s, j, spin);
-        for (int k = 0; k < 3; ++k) spin[k] = spin_i[k] + spin[k];
-        Tangential(law, normal, c.a[t], c.f_n[t], c.eta[t], v_rel, spin, s.history + 3 * slot, r);
-        std::copy(r.history, r.history + 3, out.history + 3 * slot);
         T lever = s.radius[i] - T(0.5) * c.overlap[t];
-        for (int k = 0; k < 3; ++k) sums[3 + k] -= lever * r.moment[k];
+        T* history = out.history + 3 * c.slot[t];
+        for (int k = 0; k < 3; ++k) {
+          force[k] += c.f_t[k][t];
+          sums[3 + k] -= lever * c.moment[k][t];
+          history[k] = c.new_history[k][t];
+        }
       }
-      for (int k = 0; k < 3; ++k) sums[k] += r.force[k];
+      for (int k = 0; k < 3; ++k) sums[k] += force[k];
       if (s.energy) {
         sums[6] += T(0.5) * c.energy[t];
-        sums[7] += T(0.5) * r.force[1] * c.dy[t];
+        sums[7] += T(0.5) * force[1] * c.dy[t];
         strain = std::max(strain, c.overlap[t] / c.r_eff[t]);
       }
     }
@@ -392,7 +428,8 @@ T Members(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out) {
       if (history != nullptr) std::fill(history, history + 3, T(0));
       if (g >= s.n) continue;   // pads (the nearest grains come first, but the fill above must reach every slot)
       const T *xg = s.position + 3 * g, *xm = s.position + 3 * member;
-      T dr[3] = {MinimumImage(xg[0] - xm[0], law.width, law.inverse_width), xg[1] - xm[1], MinimumImage(xg[2] - xm[2], law.width, law.inverse_width)};
+      T dr[3] = {MinimumImage(xg[0] - xm[0], law.width, law.inverse_width), xg[1] - xm[1],
+                 MinimumImage(xg[2] - xm[2], law.width, law.inverse_width)};
       T reach = s.radius[g] + s.radius[member], dist2 = Dot(dr, dr);
       if (!(dist2 < reach * reach)) continue;
       T dist = std::sqrt(dist2);
@@ -500,8 +537,9 @@ ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int
   Law<T> law{q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[6] > 0 ? T(1) / q[6] : T(0), damping, frictional != 0,
              DampingFactor(damping, q[3])};
   auto rows = in.idx.dimensions(), body_rows = in.body_idx.dimensions();
-  Scene<T> s{In<T>(in.position), In<T>(in.velocity), In<T>(in.angular_velocity), In<T>(in.radius), In<T>(in.inverse_mass),
-             In<T>(in.member_inverse_mass), in.idx.typed_data(), in.body_idx.typed_data(), In<T>(in.history),
+  Scene<T> s{In<T>(in.position), In<T>(in.velocity), In<T>(in.angular_velocity), In<T>(in.radius),
+             In<T>(in.inverse_mass), In<T>(in.member_inverse_mass), in.idx.typed_data(), in.body_idx.typed_data(),
+             In<T>(in.history),
              In<T>(in.wall_history), In<T>(in.body_history), rows[0], rows[1], body_rows[0], body_rows[1],
              wall != 0, energy != 0};
   if (law.frictional && (s.angular_velocity == nullptr || s.history == nullptr))
