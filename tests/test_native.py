@@ -160,6 +160,30 @@ def test_a_vmapped_call_is_the_calls_one_by_one(top):
         np.testing.assert_array_equal(batched[b], force(shift))
 
 
+def test_the_history_written_over_its_input_leaves_the_callers_array_alone(top):
+    """The call writes the new grain history into the old one's buffer: an
+    input the caller still holds keeps its values, eager, jitted and
+    vmapped over histories, and the new history is the XLA kernel's."""
+    material = _material(top, 0.5, "viscoelastic")
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
+    compiled = native.contact_forces_fn(contact_forces)
+    kept = np.asarray(inputs.history).copy()
+
+    def new_history(history):
+        return tuple(compiled(material, kernel, inputs._replace(history=history), radius, mass, member_inv,
+                              False))[2]
+
+    expected = np.asarray(tuple(contact_forces(material, kernel, inputs, radius, mass, member_inv, False))[2])
+    for call in (new_history, jax.jit(new_history)):
+        np.testing.assert_allclose(call(inputs.history), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+        np.testing.assert_array_equal(np.asarray(inputs.history), kept)
+    histories = jnp.stack([inputs.history, -inputs.history])
+    batched = jax.vmap(new_history)(histories)
+    np.testing.assert_array_equal(batched[0], new_history(inputs.history))
+    np.testing.assert_array_equal(batched[1], new_history(-inputs.history))
+    np.testing.assert_array_equal(np.asarray(histories[0]), kept)
+
+
 def test_the_kernel_variable_is_checked():
     assert native.requested_kernel({}) == "native"
     assert native.requested_kernel({"JAXWAVE_KERNEL": "XLA"}) == "xla"

@@ -136,7 +136,10 @@ def _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_ener
         return x if present and x is not None else empty
 
     frictional, bodies = terms.frictional, bool(terms.n_bodies)
-    call = jax.ffi.ffi_call(TARGET, _shapes(terms, inputs, with_energy), vmap_method="sequential")
+    # With friction the new grain history is written over the old one (a row
+    # reads its own slots' history before it writes them): no copy per step.
+    call = jax.ffi.ffi_call(TARGET, _shapes(terms, inputs, with_energy), vmap_method="sequential",
+                            input_output_aliases={9: 2} if frictional else None)
     out = call(_params(material, kernel, dtype), inputs.position, inputs.velocity,
                given(inputs.angular_velocity, frictional), radius, 1.0 / mass, given(member_inverse_mass, bodies),
                inputs.grain_rows.idx.astype(jnp.int32),

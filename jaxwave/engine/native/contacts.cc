@@ -338,7 +338,6 @@ int64_t Touching(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, in
       c.rj[count] = s.radius[j];
       count += (j != i) & (dx * dx + dy * dy + dz * dz < reach * reach);
     }
-    if (law.frictional) std::fill(out.history + 3 * i * s.k, out.history + 3 * (i + 1) * s.k, T(0));
   }
   bool damped = law.damping != kUndamped;
   for (int64_t t = 0; t < count; ++t) {
@@ -362,6 +361,8 @@ int64_t Touching(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out, in
       }
     }
   }
+  // Only now: the new history may be the old one's buffer (aliased by the call).
+  if (law.frictional) std::fill(out.history + 3 * begin * s.k, out.history + 3 * end * s.k, T(0));
   return count;
 }
 
