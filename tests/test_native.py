@@ -136,12 +136,17 @@ def test_derivatives_are_the_xla_kernels(top):
 
     x = inputs.position
     tangent = jnp.asarray(np.random.default_rng(1).normal(0.0, 1e-7, x.shape))
-    primal_n, jvp_n = jax.jvp(lambda e, p: force_of(compiled, e, p), (0.0, x), (1.0, tangent))
-    primal_x, jvp_x = jax.jvp(lambda e, p: force_of(contact_forces, e, p), (0.0, x), (1.0, tangent))
+
+    @jax.jit
+    def jvp_and_grad(tangent):   # both kernels in one program (compiled once, not op by op)
+        jvps = [jax.jvp(lambda e, p: force_of(f, e, p), (0.0, x), (1.0, tangent)) for f in (compiled, contact_forces)]
+        grads = [jax.grad(lambda p: jnp.sum(force_of(f, 0.0, p) ** 2))(x) for f in (compiled, contact_forces)]
+        return jvps, grads
+
+    [(primal_n, jvp_n), (primal_x, jvp_x)], (grad_n, grad_x) = jvp_and_grad(tangent)
     np.testing.assert_array_equal(primal_n, primal_x)   # differentiated, the values are the XLA kernel's too
-    np.testing.assert_array_equal(jvp_n, jvp_x)
-    grad_n = jax.grad(lambda p: jnp.sum(force_of(compiled, 0.0, p) ** 2))(x)
-    grad_x = jax.grad(lambda p: jnp.sum(force_of(contact_forces, 0.0, p) ** 2))(x)
+    # The same tangent arithmetic, fused by XLA in two places of one program: equal to rounding.
+    np.testing.assert_allclose(jvp_n, jvp_x, rtol=0, atol=1e-12 * float(jnp.abs(jvp_x).max()))
     np.testing.assert_allclose(grad_n, grad_x, rtol=0, atol=1e-12 * float(jnp.abs(grad_x).max()))
 
 
@@ -195,6 +200,9 @@ RUN = """
 import json, sys, numpy as np, jaxwave as jw
 from jaxwave.engine import native
 from conftest import top_of_seed
+if sys.argv[1:] == ["choice"]:   # only which kernel the process uses
+    print(json.dumps(dict(native=native.available())))
+    sys.exit()
 column = top_of_seed(0.1)
 g = column.group == 0
 scene = jw.Scene(column.position[g], column.radius[g], velocity=np.full((int(g.sum()), 3), 1e-3),
@@ -207,19 +215,30 @@ print(json.dumps(dict(native=native.available(), position=np.asarray(res.state.p
 """
 
 
-def _run_in_a_process(**environ):
-    env = dict(os.environ, **environ)
-    done = subprocess.run([sys.executable, "-c", RUN], env=env, capture_output=True, text=True, check=True,
-                          cwd=os.path.dirname(__file__))
-    return json.loads(done.stdout.strip().splitlines()[-1]), done.stderr
+def _start(*args, **environ):
+    """A new process running RUN with ``args`` under the environment plus ``environ``."""
+    return subprocess.Popen([sys.executable, "-c", RUN, *args], env=dict(os.environ, **environ),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=os.path.dirname(__file__))
+
+
+def _result(process):
+    """(the JSON it printed last, its stderr) once ``process`` has ended well."""
+    stdout, stderr = process.communicate()
+    assert process.returncode == 0, stderr
+    return json.loads(stdout.strip().splitlines()[-1]), stderr
 
 
 def test_a_run_on_either_kernel_agrees_and_a_missing_compiler_falls_back(tmp_path):
-    compiled, _ = _run_in_a_process()
-    xla, _ = _run_in_a_process(JAXWAVE_KERNEL="xla")
-    fallback, stderr = _run_in_a_process(CXX="/bin/false", JAXWAVE_CACHE=str(tmp_path))
-    assert compiled["native"] and not xla["native"] and not fallback["native"]
+    """New processes, side by side: a run on the compiled kernel; the same run
+    where no compiler works (an empty cache, so nothing built is found),
+    which falls back to the XLA kernel with a warning; and the choice of
+    JAXWAVE_KERNEL=xla."""
+    processes = [_start(), _start(CXX="/bin/false", JAXWAVE_CACHE=str(tmp_path)),
+                 _start("choice", JAXWAVE_KERNEL="xla")]
+    (compiled, _), (fallback, stderr), (xla, _) = map(_result, processes)
+    assert compiled["native"] and not fallback["native"] and not xla["native"]
     assert "using the XLA kernel" in stderr
-    a, b = np.asarray(compiled["position"]), np.asarray(xla["position"])
+    a, b = np.asarray(compiled["position"]), np.asarray(fallback["position"])
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(np.asarray(fallback["position"]), b)
+    assert not np.array_equal(a, b)   # two kernels (their sums differ in order), not one twice
