@@ -188,7 +188,8 @@ inline void Spin(const Scene<T>& s, int64_t i, T* out) {
 }
 
 // The grain pairs a block of rows evaluates: filled by the scan (slot,
-// displacement, radii), then the gathered inputs and the normal part.
+// displacement, radii), then the gathered inputs, the normal part and,
+// with friction, the tangential part.
 template <typename T>
 struct Candidates {
   std::vector<int64_t> slot, row;
@@ -540,9 +541,8 @@ ffi::Error Typed(ffi::ThreadPool& pool, int64_t damping, int64_t frictional, int
   auto rows = in.idx.dimensions(), body_rows = in.body_idx.dimensions();
   Scene<T> s{In<T>(in.position), In<T>(in.velocity), In<T>(in.angular_velocity), In<T>(in.radius),
              In<T>(in.inverse_mass), In<T>(in.member_inverse_mass), in.idx.typed_data(), in.body_idx.typed_data(),
-             In<T>(in.history),
-             In<T>(in.wall_history), In<T>(in.body_history), rows[0], rows[1], body_rows[0], body_rows[1],
-             wall != 0, energy != 0};
+             In<T>(in.history), In<T>(in.wall_history), In<T>(in.body_history), rows[0], rows[1], body_rows[0],
+             body_rows[1], wall != 0, energy != 0};
   if (law.frictional && (s.angular_velocity == nullptr || s.history == nullptr))
     return ffi::Error::InvalidArgument("contacts: friction needs angular velocities and a history");
   if ((law.frictional || damping != kUndamped) && s.velocity == nullptr)
