@@ -14,8 +14,10 @@ each at most once, and one process writes it at a time (a second sweep on it
 is refused). A repeated value in the grid runs once. A table row with the
 same (column, member, kind, amplitude) but other settings is refused with a
 message (never mixed in); a setting missing from an older table reads as its
-default. A last line cut short by an interrupted write is dropped with a
-warning, and run again.
+default (a refusal says the table does not record it). A table without a
+result column is refused, and keeps the columns a user added
+(:mod:`jaxwave.tables`). A last line cut short by an interrupted write is
+dropped with a warning, and run again.
 """
 
 from __future__ import annotations
@@ -310,9 +312,22 @@ def _resume(table: tables.Table, settings: dict, defaults: dict, requested: set)
         differ = [key for key in SETTINGS if got[key] != setting_text(key, wanted[key])]
         if differ:
             raise ValueError(
-                f"{table.path}: row {number} ({row['column']}, {row['kind']}, amplitude {row['amplitude']:g}) was made "
-                "with " + ", ".join(f"{k}={got[k] or 'default'}" for k in differ) + "; this sweep asks "
+                f"{table.path}: row {number} ({row['column']}, {row['kind']}, amplitude {row['amplitude']:g}) "
+                + _made_with(row, differ, got) + "; this sweep asks "
                 + ", ".join(f"{k}={setting_text(k, wanted[k]) or 'default'}" for k in differ)
                 + ": a table resumes only rows of the same settings; write to another table or remove that row")
         done[(row["column"], member, row["kind"], row["amplitude"])] = row
     return done
+
+
+def _made_with(row: dict, keys: list, got: dict) -> str:
+    """What a table row says of its settings ``keys`` (``got``: as read, a
+    setting it does not record as its default): "was made with k=v" for those
+    it records, "does not record k (...)" for a column it lacks or a blank
+    cell of a setting that a sweep never leaves blank (its default is a value)."""
+    unrecorded = [k for k in keys if k not in row or (not setting_text(k, row[k]) and got[k])]
+    said = [f"{k}={got[k] or 'default'}" for k in keys if k not in unrecorded]
+    not_said = [f"{k} ({'its cell is blank' if k in row else f'the table has no {k} column'}; read as the "
+                f"default{' ' + got[k] if got[k] else ''})" for k in unrecorded]
+    return " and ".join((["was made with " + ", ".join(said)] if said else [])
+                        + (["does not record " + ", ".join(not_said)] if not_said else []))

@@ -123,8 +123,24 @@ def test_settings_missing_from_an_older_table_read_as_the_defaults(stub, tmp_pat
     rows = jw.sweep([stub], [1e-5, 3e-5], ["P"], table=table, progress=False)
     assert fake_pulses == [("P", [1e-5]), ("P", [3e-5])] and len(rows) == 2
     assert table.read_text().splitlines()[0].split(",") == list(RESULTS + SETTINGS)
-    with pytest.raises(ValueError, match="was made with duration=0.004"):
+    with pytest.raises(ValueError, match=r"row 1 \(P_c=1000, P, amplitude 1e-05\) does not record duration \(its "
+                                         r"cell is blank; read as the default 0.004\); this sweep asks duration=0.008"):
         jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3)
+
+
+def test_a_refusal_says_a_removed_setting_column_is_missing_not_what_it_was(stub, tmp_path, fake_pulses):
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3, dt=2e-6)
+    header, row = (line.split(",") for line in table.read_text().splitlines())
+    keep = [i for i, key in enumerate(header) if key != "duration"]            # the column removed by hand
+    table.write_text("\n".join(",".join(cells[i] for i in keep) for cells in (header, row)) + "\n")
+    with pytest.raises(ValueError) as refused:
+        jw.sweep([stub], [1e-5], ["P"], table=table, progress=False, duration=8e-3, dt=2e-6, period=50e-6)
+    assert str(refused.value) == (
+        f"{table}: row 1 (P_c=1000, P, amplitude 1e-05) was made with period=4.2e-05 and does not record duration "
+        "(the table has no duration column; read as the default 0.004); this sweep asks duration=0.008, "
+        "period=5e-05: a table resumes only rows of the same settings; write to another table or remove that row")
+    assert "made with duration" not in str(refused.value) and fake_pulses == [("P", [1e-5])]
 
 
 def test_a_result_row_records_the_settings_of_its_pulse(stub):
