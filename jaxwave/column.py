@@ -142,6 +142,36 @@ def check_geometry(source, position, radius, width: float, ids=None, what: str =
                          f"{_and_more(len(worst), 'such pairs')}")
 
 
+def check_inside(source, position, radius, group, ids=None, what: str = "atom"):
+    """Refuse (``ValueError``) a particle outside the column's box: one whose
+    centre is below ``(1 - MAX_OVERLAP) r`` (it overlaps the wall, the plane
+    y = 0, by more than a Hertz contact holds), or a bed grain (group 0) whose
+    centre is above the piston's lowest point, the top of the bed (m). The
+    message names ``source``, the particle by its ``ids`` (default: index)
+    and the bound."""
+    position, radius, group = np.asarray(position, float), np.asarray(radius, float), np.asarray(group)
+    ids = np.arange(len(radius)) if ids is None else np.asarray(ids)
+    lowest = (1 - MAX_OVERLAP) * radius
+    below = np.flatnonzero(position[:, 1] < lowest)
+    if len(below):
+        i = below[0]
+        raise ValueError(f"{source}: {what} {ids[i]} has its centre at y = {position[i, 1]:.4g} m, below the wall: "
+                         f"with radius {radius[i]:.4g} m its centre must be at y >= {lowest[i]:.4g} m (the wall is "
+                         f"the plane y = 0; a Hertz contact holds overlaps up to {MAX_OVERLAP:g} R)"
+                         f"{_and_more(len(below))}")
+    piston = np.flatnonzero(group == 1)
+    if not len(piston):
+        return
+    k = piston[np.argmin(position[piston, 1] - radius[piston])]
+    top = position[k, 1] - radius[k]
+    above = np.flatnonzero((group == 0) & (position[:, 1] > top))
+    if len(above):
+        i = above[0]
+        raise ValueError(f"{source}: {what} {ids[i]}, a bed grain, has its centre at y = {position[i, 1]:.4g} m, "
+                         f"above the piston's lowest point y = {top:.4g} m ({what} {ids[k]}): bed grains must lie "
+                         f"between the wall (y = 0) and the piston{_and_more(len(above), 'such grains')}")
+
+
 def _and_more(count: int, things: str = "such particles") -> str:
     return f" ({count} {things} in all)" if count > 1 else ""
 

@@ -6,18 +6,21 @@ Every reader checks what it reads and raises a ``ValueError`` that names the
 file and what is wrong with it; a column is checked as it loads
 (:func:`jaxwave.column.check_geometry`: finite coordinates and radii, unique
 atom ids, no two particles overlapping by more than
-``jaxwave.column.MAX_OVERLAP`` R_eff), before anything is measured on it.
+``jaxwave.column.MAX_OVERLAP`` R_eff; :func:`jaxwave.column.check_inside`:
+no particle below the wall, no bed grain above the piston), before anything
+is measured on it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from .column import Column, check_geometry, measured_column
+from .column import Column, check_geometry, check_inside, measured_column
 from .material import Material
 
 FORMAT_VERSION = 1
@@ -65,7 +68,7 @@ def read_column(path) -> Column:
     version = int(data["format_version"])
     if version != FORMAT_VERSION:
         raise ValueError(f"{path}: column format version {version}; this jaxwave reads version {FORMAT_VERSION}")
-    required = ["position", "radius", "group", "width", "confining_pressure", "material"]
+    required = ["position", "radius", "group", "width", "confining_pressure", "bed_height", "material"]
     missing = [k for k in required if k not in data]
     if missing:
         raise ValueError(f"{path}: missing fields {missing}")
@@ -74,15 +77,43 @@ def read_column(path) -> Column:
         raise ValueError(f"{path}: inconsistent shapes position {data['position'].shape}, "
                          f"radius {data['radius'].shape}, group {data['group'].shape}")
     check_geometry(path, data["position"], data["radius"], float(data["width"]), what="particle index")
+    check_inside(path, data["position"], data["radius"], data["group"], what="particle index")
+    if not (np.isfinite(data["bed_height"]) and data["bed_height"] > 0):
+        raise ValueError(f"{path}: bed_height must be > 0 m and finite, got {data['bed_height']}")
     scalar = lambda k, default=np.nan: float(data[k]) if k in data else default  # noqa: E731
     return Column(position=data["position"], radius=data["radius"], group=data["group"].astype(np.int64),
                   width=float(data["width"]), confining_pressure=float(data["confining_pressure"]),
                   wall_pressure=scalar("wall_pressure"), piston_pressure=scalar("piston_pressure"),
                   packing_fraction=scalar("packing_fraction"), bed_height=scalar("bed_height"),
                   coordination=scalar("coordination"), residual_force=scalar("residual_force"),
-                  material=Material(**json.loads(str(data["material"]))),
+                  material=_material(path, str(data["material"])),
                   seed=int(data["seed"]) if "seed" in data else -1,
                   info=json.loads(str(data["info"])) if "info" in data else {})
+
+
+def _material(path: Path, text: str) -> Material:
+    """The :class:`Material` of a column file's ``material`` JSON; bad JSON, a
+    missing or unknown field or a value out of range is a ``ValueError`` naming it."""
+    try:
+        fields = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: the material is not JSON ({err}): {text[:60]!r}") from None
+    if not isinstance(fields, dict):
+        raise ValueError(f"{path}: the material must be a JSON object of Material fields, got {text[:60]!r}")
+    names = [f.name for f in dataclasses.fields(Material)]
+    required = [f.name for f in dataclasses.fields(Material) if f.default is dataclasses.MISSING]
+    missing = [name for name in required if name not in fields]
+    if missing:
+        raise ValueError(f"{path}: the material has no {', '.join(missing)} (a column's material needs "
+                         f"{', '.join(required)})")
+    unknown = sorted(set(fields) - set(names))
+    if unknown:
+        raise ValueError(f"{path}: the material has the unknown field(s) {', '.join(unknown)}; Material's fields "
+                         f"are {', '.join(names)}")
+    try:
+        return Material(**fields)
+    except ValueError as err:
+        raise ValueError(f"{path}: material: {err}") from None
 
 
 
@@ -204,6 +235,7 @@ def read_lammps_data(path, material: Material | None = None, confining_pressure:
                          f"of the piston spheres, e.g. load_column(path, piston_type={types.max()}) or "
                          f"--piston-type {types.max()}")
     group = (types == piston_type).astype(np.int64)
+    check_inside(path, position, radius, group, ids=_ids(table[:, 0]))
     if material is None:
         material = Material(2.1e10, 0.25, float(np.median(table[:, 3])))
     info = {"source": str(path)}

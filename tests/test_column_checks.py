@@ -74,6 +74,11 @@ def set_cells(changes):
     ({12: {2: "nan"}}, r"bad.data: atom 12 has the radius nan m \(radii must be > 0 and finite\)"),
     ({12: {2: "-0.02"}}, r"bad.data: atom 12 has the radius -0.01 m"),
     ({9: {0: "3"}}, r"bad.data: atom id 3 appears 2 times \(ids must be unique\)"),
+    ({7: {5: "100"}}, r"bad.data: atom 7, a bed grain, has its centre at y = 100 m, above the piston's lowest point "
+                      r"y = 0.2 m \(atom 91\): bed grains must lie between the wall \(y = 0\) and the piston$"),
+    ({1: {5: "-0.5"}, 11: {5: "0.005"}}, r"bad.data: atom 1 has its centre at y = -0.5 m, below the wall: with radius "
+                                         r"0.01 m its centre must be at y >= 0.009 m \(the wall is the plane y = 0; "
+                                         r"a Hertz contact holds overlaps up to 0.1 R\) \(2 such particles in all\)$"),
 ])
 def test_a_bad_data_file_is_refused_naming_the_atom_and_the_value(good_file, tmp_path, changes, message):
     with pytest.raises(ValueError, match=message):
@@ -110,6 +115,40 @@ def test_a_bad_npz_is_refused_naming_the_particle_index(tmp_path):
     save_column(dataclasses.replace(column, position=position), path)
     with pytest.raises(ValueError, match=r"bad.npz: particle index 0 and particle index 4 overlap by 4 R_eff"):
         jw.load_column(path)
+
+
+def test_a_grain_may_press_into_the_wall_as_far_as_a_hertz_contact_holds(good_file, tmp_path):
+    for y, refused in ((0.0089, True), (0.0091, False)):          # radius 0.01 m: the bound is y = 0.009 m
+        path = edited(good_file, tmp_path, set_cells({1: {5: repr(y)}}))
+        if refused:
+            with pytest.raises(ValueError, match=r"atom 1 has its centre at y = 0.0089 m, below the wall"):
+                jw.load_column(path, confining_pressure=1000.0)
+        else:
+            assert jw.load_column(path, confining_pressure=1000.0).position[0, 1] == y
+
+
+def test_a_bad_npz_is_refused_naming_the_grain_outside_the_box(tmp_path):
+    import dataclasses
+    column = unmeasured_column(n_layers=10)
+    for y, message in ((5.0, r"particle index 4, a bed grain, has its centre at y = 5 m, above the piston's lowest "
+                             r"point y = 0.2 m \(particle index 90\)"),
+                       (-1.0, r"particle index 4 has its centre at y = -1 m, below the wall")):
+        position = column.position.copy()
+        position[4, 1] = y
+        path = save_column(dataclasses.replace(column, position=position), tmp_path / "outside.npz")
+        with pytest.raises(ValueError, match=message):
+            jw.load_column(path)
+
+
+def test_info_refuses_a_grain_below_the_wall_before_measuring_a_pressure(good_file, tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli(["info", edited(good_file, tmp_path, set_cells({1: {5: "-0.02"}}))])
+    out, err = capsys.readouterr()
+    assert stop.value.code == 2 and out == ""                 # no wall pressure from a grain below the wall
+    assert err.strip().endswith("bad.data: atom 1 has its centre at y = -0.02 m, below the wall: with radius 0.01 m "
+                                "its centre must be at y >= 0.009 m (the wall is the plane y = 0; a Hertz contact "
+                                "holds overlaps up to 0.1 R)")
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_check_geometry_refuses_a_bad_width():

@@ -1,9 +1,12 @@
 """Column files: npz and LAMMPS data round trips are exact; bad files are clear errors."""
 
+import json
+
 import numpy as np
 import pytest
 
 import jaxwave as jw
+from jaxwave.cli import main as cli
 from jaxwave.column import Column, chain_column, lattice_bed, piston_layer
 from jaxwave.pulse_drive import shear_layer
 from jaxwave.io import read_column, read_lammps_data, save_column, write_lammps_data, write_lammps_dump
@@ -73,6 +76,45 @@ def test_corrupt_truncated_and_wrong_version_files_are_clear_errors(column, tmp_
     np.savez(tmp_path / "nover.npz", **fields)
     with pytest.raises(ValueError, match="no format_version"):
         read_column(tmp_path / "nover.npz")
+
+
+@pytest.mark.parametrize("material, message", [
+    (dict(youngs_modulus=2.1e10, poisson_ratio=0.25), r"the material has no density \(a column's material needs "
+                                                      r"youngs_modulus, poisson_ratio, density\)$"),
+    (dict(youngs_modulus=2.1e10, poisson_ratio=0.25, density=3200.0, stiffness=1.0),
+     r"the material has the unknown field\(s\) stiffness; Material's fields are youngs_modulus, "),
+    (dict(youngs_modulus=2.1e10, poisson_ratio=0.7, density=3200.0),
+     r"material: poisson_ratio must be in \(-1, 0.5\), got 0.7$"),
+    ("E=2.1e10", r"the material is not JSON \(Expecting value: line 1 column 1 \(char 0\)\): 'E=2.1e10'$"),
+    ([2.1e10, 0.25, 3200.0], r"the material must be a JSON object of Material fields, got '\[21000000000.0, 0.25, "
+                             r"3200.0\]'$"),
+])
+def test_an_npz_with_a_bad_material_is_refused_naming_the_field(column, tmp_path, material, message):
+    fields = dict(np.load(save_column(column, tmp_path / "c.npz")))
+    fields["material"] = material if isinstance(material, str) else json.dumps(material)
+    np.savez(tmp_path / "bad.npz", **fields)
+    with pytest.raises(ValueError, match=r"bad.npz: " + message):
+        read_column(tmp_path / "bad.npz")
+
+
+def test_an_npz_without_bed_height_is_refused_at_load_in_one_line(column, tmp_path, capsys):
+    fields = dict(np.load(save_column(column, tmp_path / "c.npz")))
+    del fields["bed_height"]
+    np.savez(tmp_path / "nobed.npz", **fields)
+    with pytest.raises(ValueError, match=r"nobed.npz: missing fields \['bed_height'\]"):
+        read_column(tmp_path / "nobed.npz")
+    np.savez(tmp_path / "nanbed.npz", **{**fields, "bed_height": np.array(np.nan)})
+    with pytest.raises(ValueError, match=r"nanbed.npz: bed_height must be > 0 m and finite, got nan"):
+        read_column(tmp_path / "nanbed.npz")
+    material = json.loads(str(fields["material"]))
+    del material["density"]
+    np.savez(tmp_path / "nodensity.npz", **{**fields, "bed_height": np.array(0.29), "material": json.dumps(material)})
+    with pytest.raises(SystemExit) as stop:
+        cli(["info", str(tmp_path / "nodensity.npz")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert err.strip().endswith("nodensity.npz: the material has no density (a column's material needs "
+                                "youngs_modulus, poisson_ratio, density)")
 
 
 def test_lammps_data_without_radii_or_truncated_is_a_clear_error(column, tmp_path):
