@@ -123,7 +123,7 @@ def _run(command: list[str], timeout: float) -> str:
     runs longer than ``timeout`` s (then its whole process group is killed)."""
     try:
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                   start_new_session=True)
+                                   errors="replace", start_new_session=True)
     except OSError as error:
         raise KernelUnavailable(f"{command[0]} cannot run ({error})") from None
     with process:
