@@ -234,13 +234,7 @@ def _compression(args):
 
 def _repair(args):
     from .tables import repair
-    repeats = repair(args.table)
-    if not repeats:
-        print(f"{args.table}: each pulse once; nothing to repair")
-        return
-    dropped = sorted(n for numbers in repeats for n in numbers[1:])
-    print(f"{args.table}: kept the first row of each of {len(repeats)} repeated pulses and removed rows "
-          f"{', '.join(map(str, dropped))} ({len(dropped)} rows)")
+    print(repair(args.table).report(args.table))
 
 
 def _fit(args):
@@ -421,7 +415,9 @@ def _add_fit(sub):
 
 
 def _add_repair(sub):
-    rep = sub.add_parser("repair", help="keep the first row of each pulse that a table holds more than once")
+    rep = sub.add_parser("repair", help="mend a table so that a sweep resumes it: keep the first row of each "
+                                        "pulse held more than once, drop a torn last line, remove the rows "
+                                        "that lack a result column")
     rep.add_argument("table", type=Path, help="a sweep (or ensemble) table, CSV")
     rep.set_defaults(handler=_repair, interrupted=lambda args: f"{args.table} is unchanged (replaced in one step)")
 

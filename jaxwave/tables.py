@@ -7,20 +7,27 @@ ensemble tables and the tables ``jaxwave fit`` reads.
   cell as NaN; ``arrival_times`` as an array (s), ``n_particles`` and
   ``n_steps`` as ints. A last line cut short by an interrupted write is
   dropped with a :class:`TornRowWarning`.
+* Sweep tables: a table of pulses with every result column (``RESULTS``);
+  one without a result column is refused, since its rows would count as
+  done without that result (``jaxwave repair`` removes them to be run
+  again). Columns a user added (a ``note``) are kept, blank in new rows.
 * Identity (:func:`row_key`): a row is the pulse (column, member, kind,
   amplitude, every setting of ``SETTINGS``), numbers compared as numbers
   (``1e-3`` and ``0.001`` are one amplitude). A table holds each pulse at
   most once: :func:`check_unique` refuses one that does not, naming the
   rows, and :func:`repair` (``jaxwave repair TABLE``) keeps the first of
-  each.
+  each (and drops a torn last line, and the rows of a sweep table that
+  lacks a result column), saying what it did.
 * Writing sweep tables (:func:`open_table`, :func:`append_rows`, or
   :func:`writing` for a ``with`` block that takes a path or an open
-  :class:`Table`): one writer at a time. A writer holds an exclusive lock on
-  ``TABLE.lock`` beside the table (its pid and host written in it) for as
+  :class:`Table`): one writer at a time. The table is the file a path
+  resolves to (a symlink's target): a writer holds an exclusive lock on
+  ``TABLE.lock`` beside that file (its pid and host written in it) for as
   long as it writes; the operating system releases it on any exit, so a lock
-  file left by a killed writer is taken over. A second writer is refused at
-  once with a :class:`TableLocked` naming the holder. Each append is one
-  write, flushed to disk.
+  file left by a killed writer is taken over. A second writer, by any path
+  to the file, is refused at once with a :class:`TableLocked` naming the
+  holder. Each append is one write, flushed to disk. A lock file that its
+  folder does not let the writer remove is emptied instead.
 * Writing whole tables (:func:`write_table` for sweep rows,
   :func:`write_ensemble_table` for ensemble means and standard errors,
   :func:`write_rows` for chosen columns): the table is written beside the
@@ -39,6 +46,7 @@ import socket
 import time
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -60,6 +68,7 @@ INTEGERS = ("n_particles", "n_steps")
 FALLBACK_DEFAULTS = {"binning": "eulerian", "subtract_control": False, "method": "", "member": 0}
 IDENTITY = ("column", "member", "kind", "amplitude") + tuple(k for k in SETTINGS if k != "member")
 NAMED = ("column", "kind", "amplitude")     # a table with these columns holds pulses (and so unique rows)
+PER_MEMBER = ("n_particles", "n_steps", "arrival_times")   # results only a sweep table (not an ensemble's) has
 LOCK_WAIT = 0.5                             # s: how long to wait for a new holder to write its pid
 
 
@@ -96,15 +105,15 @@ def identity_keys(header) -> tuple:
 
 def read_table(path) -> list[dict]:
     """The rows of a CSV table (module docstring for how cells read)."""
-    return _read(Path(path))[0]
+    path = Path(path)
+    return _rows(path, *_lines(path)[:2])
 
 
-def _read(path: Path) -> tuple[list[dict], int]:
-    """(rows, the byte length of the table's intact lines)."""
-    header, cells, intact = _lines(path)
+def _rows(path: Path, header: list[str], cells: list[list[str]]) -> list[dict]:
+    """The rows of the table ``path`` of this ``header`` and these cells, each column typed."""
     columns = {key: [row[i] for row in cells] for i, key in enumerate(header)}
     typed = {key: _typed(path, key, values) for key, values in columns.items()}
-    return [{key: typed[key][n] for key in header} for n in range(len(cells))], intact
+    return [{key: typed[key][n] for key in header} for n in range(len(cells))]
 
 
 def _lines(path: Path) -> tuple[list[str], list[list[str]], int]:
@@ -193,21 +202,21 @@ class Table:
 
     def __init__(self, path, name: str = "table"):
         self.path = checks.file_path(path, name)
-        self.lock_path = self.path.with_name(self.path.name + ".lock")
+        self.file = self.path.resolve()               # the file itself, by whichever path (symlink) it is named
+        self.lock_path = _lock_path(self.file)
         self._fd = _lock(self.path, self.lock_path, name)
         try:
-            checks.writable_file(self.path, name)     # tried under the lock: the try may create and remove it
-            self.rows = _prepared(self.path)
+            checks.writable_file(self.file, name)     # tried under the lock: the try may create and remove it
+            self.rows, self.fields = _prepared(self.file)
         except BaseException:
             self.close()
             raise
         self._keys = {row_key(row) for row in self.rows}
 
     def close(self) -> None:
-        """Release the lock (the lock file is removed)."""
+        """Release the lock (:func:`_release`)."""
         if self._fd is not None:
-            self.lock_path.unlink(missing_ok=True)
-            os.close(self._fd)
+            _release(self._fd, self.lock_path)
             self._fd = None
 
     def __enter__(self) -> "Table":
@@ -218,10 +227,11 @@ class Table:
 
 
 def open_table(path, name: str = "table") -> Table:
-    """``path`` open for appending sweep rows (:class:`Table`): locked, its
-    rows read and checked (:func:`check_unique`), a torn last line cut off
-    and an older header brought up to ``COLUMNS``. ``name``: the argument
-    that gave the path, for messages."""
+    """``path`` open for appending sweep rows (:class:`Table`): the file it
+    resolves to locked, its rows read and checked (every result column,
+    :func:`check_unique`), a torn last line cut off and an older header
+    brought up to ``COLUMNS`` (columns a user added kept after them).
+    ``name``: the argument that gave the path, for messages."""
     return Table(path, name)
 
 
@@ -248,7 +258,7 @@ def append_rows(table: Table, rows: list[dict]) -> None:
         first = again[0] if again else rows[0]
         raise ValueError(f"{table.path}: already holds the pulse {first['column']}, {first['kind']}, amplitude "
                          f"{first['amplitude']:g} with these settings; a table holds each pulse once")
-    _append(table.path, rows)
+    _append(table.file, rows, table.fields)
     table.rows += rows
     table._keys.update(keys)
 
@@ -277,10 +287,11 @@ def write_ensemble_table(path, rows: list[dict]) -> None:
     write_rows(path, rows)
 
 
-def rows_text(rows: list[dict], header: bool) -> str:
-    """Sweep rows as CSV lines (``COLUMNS``; with the ``header`` line first)."""
+def rows_text(rows: list[dict], header: bool, fields=COLUMNS) -> str:
+    """Sweep rows as CSV lines of the columns ``fields`` (``COLUMNS``, and
+    any a user added, blank; with the ``header`` line first)."""
     text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=COLUMNS)
+    writer = csv.DictWriter(text, fieldnames=list(fields), restval="")
     if header:
         writer.writeheader()
     for row in rows:
@@ -290,10 +301,20 @@ def rows_text(rows: list[dict], header: bool) -> str:
     return text.getvalue()
 
 
-def _append(path: Path, rows: list[dict]) -> None:
-    """Append ``rows`` (after the header, to a new or empty file) in one write, flushed to disk."""
+def _append(path: Path, rows: list[dict], fields) -> None:
+    """Append ``rows`` as cells of ``fields`` (after the header, to a new or
+    empty file) in one write, flushed to disk."""
     new = not path.exists() or path.stat().st_size == 0
-    _flushed(path, rows_text(rows, header=new), "a")
+    _flushed(path, rows_text(rows, header=new, fields=fields), "a")
+
+
+def _cells_text(fields, rows: list[dict]) -> str:
+    """CSV text of ``rows`` (dicts of cell text) as the columns ``fields``, a cell a row lacks blank."""
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(fields), restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    return text.getvalue()
 
 
 def _replace(path: Path, text: str) -> None:
@@ -316,19 +337,69 @@ def cell(value):
     return "" if value is None or (isinstance(value, float) and np.isnan(value)) else value
 
 
-def _prepared(path: Path) -> list[dict]:
-    """The rows of the sweep table ``path`` (none if there is no file yet),
-    checked, with a torn last line cut off and the header brought up to ``COLUMNS``."""
+def _prepared(path: Path) -> tuple[list[dict], list[str]]:
+    """(rows, columns) of the sweep table ``path`` (none and ``COLUMNS`` if
+    there is no file yet), checked, with a torn last line cut off and a
+    header that lacks a column of ``COLUMNS`` rewritten (:func:`sweep_fields`)."""
     if not path.exists():
-        return []
-    rows, intact = _read(path)
-    missing = [k for k in ("column", "kind", "amplitude", "n_particles", "n_steps") if rows and k not in rows[0]]
-    if missing:
-        raise ValueError(f"{path}: not a sweep table (no column {', '.join(missing)})")
+        return [], list(COLUMNS)
+    header, cells, intact = _lines(path)
+    if cells:
+        _check_sweep_columns(path, header, len(cells))
+    rows = _rows(path, header, cells)
     check_unique(path, rows)
-    if intact < path.stat().st_size or (rows and set(rows[0]) != set(COLUMNS)):
-        write_table(path, rows)
-    return rows
+    fields = sweep_fields(header)
+    if intact < path.stat().st_size or fields != header:
+        _replace(path, _cells_text(fields, [dict(zip(header, c)) for c in cells]))
+    return rows, fields
+
+
+def sweep_fields(header) -> list[str]:
+    """The columns of a sweep table whose header is ``header``: as they are if
+    it has every column of ``COLUMNS``, else ``COLUMNS`` and then the others
+    (added by a user), in their order."""
+    header = list(header)
+    return header if set(COLUMNS) <= set(header) else list(COLUMNS) + [k for k in header if k not in COLUMNS]
+
+
+def is_sweep_table(header) -> bool:
+    """Whether a table of this header is a sweep table: it names pulses and
+    has a per-member result (``PER_MEMBER``), which an ensemble table has not."""
+    return set(NAMED) <= set(header) and any(k in header for k in PER_MEMBER)
+
+
+def missing_results(header) -> list[str]:
+    """The result columns (``RESULTS``) a table of this header lacks."""
+    return [k for k in RESULTS if k not in header]
+
+
+def _check_sweep_columns(path: Path, header, n_rows: int) -> None:
+    """Refuse (ValueError) a table with ``n_rows`` rows to resume unless it is
+    a sweep table with every result column."""
+    if not is_sweep_table(header):
+        absent = [k for k in NAMED + PER_MEMBER if k not in header]
+        raise ValueError(f"{path}: not a sweep table (no column {', '.join(absent)})")
+    missing = missing_results(header)
+    if missing:
+        them = "it" if len(missing) == 1 else "them"
+        raise ValueError(f"{path}: the table has no result column {', '.join(missing)}: its {n_rows} rows would "
+                         f"count as done without {them}; restore the column, or remove those rows with `jaxwave "
+                         f"repair {path}` (the sweep then runs them again)")
+
+
+def _lock_path(file: Path) -> Path:
+    """The lock file of the table ``file`` (a resolved path): ``TABLE.lock`` beside it."""
+    return file.with_name(file.name + ".lock")
+
+
+def _release(fd: int, lock_path: Path) -> None:
+    """Release the lock held on ``fd``: its file removed, or emptied where its
+    folder forbids removing it (a later writer then finds no holder named)."""
+    try:
+        lock_path.unlink(missing_ok=True)
+    except OSError:
+        os.ftruncate(fd, 0)
+    os.close(fd)
 
 
 def _lock(path: Path, lock_path: Path, name: str) -> int:
@@ -376,28 +447,66 @@ def _is_current(fd: int, lock_path: Path) -> bool:
         return False
 
 
-def repair(path) -> list[list[int]]:
-    """Keep the first row of each pulse that the table at ``path`` holds more
-    than once (the table is locked meanwhile and replaced in one step; other
-    lines are kept as they are); returns the row numbers (from 1) of each
-    repeated pulse, the kept row first (empty: nothing to repair)."""
+class Repaired(NamedTuple):
+    """What :func:`repair` did to a table. ``repeats``: the row numbers (from
+    1) of each pulse it held more than once, the kept row first; ``torn``:
+    the number of the row cut short (its last line) that was dropped, or 0;
+    ``missing``: the result columns a sweep table lacked, and ``removed``:
+    how many rows were removed for it (to be run again)."""
+    repeats: list
+    torn: int = 0
+    missing: tuple = ()
+    removed: int = 0
+
+    def report(self, path) -> str:
+        """What was done to the table ``path``, in one line."""
+        done = []
+        if self.torn:
+            done.append(f"dropped row {self.torn}, its last line, cut short by an interrupted write")
+        if self.missing:
+            done.append(f"removed its {self.removed} rows, which had no {', '.join(self.missing)} (no such "
+                        "column), and gave the header every column: a sweep runs them again")
+        if self.repeats:
+            dropped = sorted(n for numbers in self.repeats for n in numbers[1:])
+            done.append(f"kept the first row of each of {len(self.repeats)} repeated pulses and removed rows "
+                        f"{', '.join(map(str, dropped))} ({len(dropped)} rows)")
+        return f"{path}: " + ("; ".join(done) or "each pulse once, every line whole; nothing to repair")
+
+
+def repair(path) -> Repaired:
+    """Make the table at ``path`` one that a sweep resumes: drop a last line
+    cut short, remove the rows of a sweep table that lacks a result column (a
+    sweep runs them again), and keep the first row of each pulse held more
+    than once; other lines are kept as they are. The file ``path`` resolves
+    to is locked meanwhile and replaced in one step."""
     path = checks.file_path(path)
     if not path.is_file():
         raise ValueError(f"no table {str(path)!r}")
-    lock_path = path.with_name(path.name + ".lock")
+    file = path.resolve()
+    lock_path = _lock_path(file)
     fd = _lock(path, lock_path, "table")
     try:
-        header, cells, intact = _lines(path)
-        keys = identity_keys(header)
-        if not keys:
-            raise ValueError(f"{path}: the table names no pulses (it needs columns {', '.join(NAMED)})")
-        rows = [dict(zip(header, c)) for c in cells]
-        repeats = duplicate_rows(rows, keys)
-        dropped = {n for numbers in repeats for n in numbers[1:]}
-        if repeats or intact < path.stat().st_size:
-            lines = path.read_bytes()[:intact].decode().splitlines(keepends=True)
-            _replace(path, "".join(line for n, line in enumerate(lines) if n not in dropped))
-        return repeats
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", TornRowWarning)      # said in what repair returns
+            header, cells, intact = _lines(file)
+        return _mended(file, header, cells, intact)
     finally:
-        lock_path.unlink(missing_ok=True)
-        os.close(fd)
+        _release(fd, lock_path)
+
+
+def _mended(file: Path, header: list[str], cells: list[list[str]], intact: int) -> Repaired:
+    """:func:`repair` of the table ``file`` of this header and these cells (its intact lines ``intact`` bytes)."""
+    keys = identity_keys(header)
+    if not keys:
+        raise ValueError(f"{file}: the table names no pulses (it needs columns {', '.join(NAMED)})")
+    torn = len(cells) + 1 if intact < file.stat().st_size else 0
+    missing = tuple(missing_results(header)) if cells and is_sweep_table(header) else ()
+    if missing:
+        _replace(file, _cells_text(sweep_fields(header), []))
+        return Repaired([], torn, missing, len(cells))
+    repeats = duplicate_rows([dict(zip(header, c)) for c in cells], keys)
+    dropped = {n for numbers in repeats for n in numbers[1:]}
+    if repeats or torn:
+        lines = file.read_bytes()[:intact].decode().splitlines(keepends=True)
+        _replace(file, "".join(line for n, line in enumerate(lines) if n not in dropped))
+    return Repaired(repeats, torn)

@@ -151,7 +151,7 @@ def test_a_table_holding_a_pulse_twice_is_refused_by_sweep_study_and_fit_and_rep
     assert capsys.readouterr().out == (f"{table}: kept the first row of each of 2 repeated pulses and removed rows "
                                        "5, 6 (2 rows)\n")
     assert table.read_text() == "".join(lines)
-    assert repair(table) == [] and not table.with_name("sweep.csv.lock").exists()
+    assert repair(table) == tables.Repaired([]) and not table.with_name("sweep.csv.lock").exists()
 
 
 def test_the_lock_is_exclusive_released_on_any_exit_and_a_stale_one_taken_over(stub, tmp_path, fake_pulses):
@@ -393,3 +393,160 @@ def test_a_sweep_killed_while_writing_resumes_with_an_intact_table(stub, tmp_pat
     keys = [(r["kind"], r["amplitude"]) for r in table_rows]
     assert sorted(keys) == sorted((k, a) for k in ("P", "S") for a in amplitudes)      # each row once
     assert all(len(r["arrival_times"]) == 25 for r in table_rows)
+
+
+HELD_SCRIPT = """
+import importlib, os, sys, time
+sys.path.insert(0, {tests!r})
+import jaxwave as jw
+from conftest import FakePulse, unmeasured_column
+def held(column, kind, amplitudes, **options):
+    print("running", flush=True)
+    while not os.path.exists({go!r}):
+        time.sleep(0.01)
+    return [FakePulse(kind, a) for a in amplitudes]
+importlib.import_module("jaxwave.sweep").pulses = held
+jw.sweep([unmeasured_column()], {amplitudes!r}, ["P"], table={table!r}, progress=False)
+"""
+
+
+def test_a_table_reached_through_a_symlink_is_locked_and_written_as_its_file(stub, tmp_path, fake_pulses):
+    table, alias, go = tmp_path / "sweep.csv", tmp_path / "alias.csv", tmp_path / "go"
+    jw.sweep([stub], [1e-5, 2e-5], ["P"], table=table, progress=False)
+    table.write_bytes(table.read_bytes()[:-30])                   # a torn last row: the child rewrites the table
+    alias.symlink_to(table.name)
+    script = HELD_SCRIPT.format(tests=TESTS, go=str(go), amplitudes=[1e-5, 2e-5, 3e-5], table=str(alias))
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        assert child.stdout.readline().strip() == "running"      # the child holds the table, by its symlink
+        with pytest.raises(TableLocked, match=rf"is being written by another process \(pid {child.pid} on .*; "
+                                              rf"lock file {table}.lock\)"):
+            jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+        with pytest.raises(TableLocked):
+            repair(table)
+    finally:
+        go.touch()
+        out, err = child.communicate(timeout=60)
+    assert child.returncode == 0, err
+    assert alias.is_symlink() and os.readlink(alias) == "sweep.csv"       # the rewrite went to the file
+    rows = read_table(alias)
+    assert [r["amplitude"] for r in rows] == [1e-5, 2e-5, 3e-5] and duplicate_rows(rows) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["alias.csv", "go", "sweep.csv"]   # no lock file left
+    assert len(fake_pulses) == 2
+
+
+def _without_column(table, key):
+    """Remove the column ``key`` from the CSV ``table`` by hand."""
+    lines = [line.split(",") for line in table.read_text().splitlines()]
+    drop = lines[0].index(key)
+    table.write_text("".join(",".join(c for i, c in enumerate(cells) if i != drop) + "\n" for cells in lines))
+
+
+def test_columns_a_user_added_are_kept_through_a_rewrite_and_new_rows(stub, tmp_path, fake_pulses):
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5, 2e-5], ["P"], table=table, progress=False)
+    lines = table.read_text().splitlines()
+    table.write_text("\n".join([lines[0] + ",note", lines[1] + ",checked by hand", lines[2] + ",7"]) + "\n")
+    _without_column(table, "member")                             # an older header: rewritten when opened
+    jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+    header = table.read_text().splitlines()[0].split(",")
+    assert header == list(tables.COLUMNS) + ["note"]
+    rows = read_table(table)
+    assert [(r["amplitude"], r["note"]) for r in rows] == [(1e-5, "checked by hand"), (2e-5, "7"), (3e-5, "")]
+    jw.sweep([stub], [4e-5], ["P"], table=table, progress=False)              # a full header: appended as it is
+    assert [r["note"] for r in read_table(table)] == ["checked by hand", "7", "", ""]
+    assert fake_pulses == [("P", [1e-5]), ("P", [2e-5]), ("P", [3e-5]), ("P", [4e-5])]
+
+
+def test_a_table_without_a_result_column_is_refused_and_repair_removes_its_rows_to_run_again(stub, tmp_path,
+                                                                                           fake_pulses, capsys):
+    from jaxwave.cli import main as cli
+    from jaxwave.io import save_column
+    column = str(save_column(stub, tmp_path / "c.npz"))
+    table = tmp_path / "A" / "sweep.csv"
+    sweep = ["sweep", "--columns", column, "--kinds", "P", "--amplitudes", "1e-5,2e-5", "--out", str(tmp_path / "A")]
+    cli(sweep)
+    for key in ("wave_speed_fit", "arrival_times"):
+        kept = table.read_text()
+        _without_column(table, key)
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as refused:
+            cli(sweep)
+        assert refused.value.code == 2
+        assert capsys.readouterr().err == (
+            f"jaxwave sweep: error: {table}: the table has no result column {key}: its 2 rows would count as done "
+            f"without it; restore the column, or remove those rows with `jaxwave repair {table}` (the sweep then "
+            "runs them again)\n")
+        with pytest.raises(ValueError, match=f"no result column {key}"):
+            jw.sweep([column], [1e-5], ["P"], table=table, progress=False)
+        table.write_text(kept)
+    _without_column(table, "vy_over_vx")
+    assert len(fake_pulses) == 2                                  # nothing ran on the table without its results
+    cli(["repair", str(table)])
+    assert capsys.readouterr().out == (f"{table}: removed its 2 rows, which had no vy_over_vx (no such column), "
+                                       "and gave the header every column: a sweep runs them again\n")
+    assert table.read_text().splitlines() == [",".join(tables.COLUMNS)]
+    cli(sweep)
+    assert fake_pulses[2:] == [("P", [1e-5]), ("P", [2e-5])] and len(read_table(table)) == 2
+
+
+def test_repair_says_it_dropped_a_torn_last_row(stub, tmp_path, fake_pulses, capsys):
+    from jaxwave.cli import main as cli
+    table = tmp_path / "sweep.csv"
+    jw.sweep([stub], [1e-5, 2e-5, 3e-5], ["P"], table=table, progress=False)
+    whole = table.read_bytes()
+    lines = whole.splitlines(keepends=True)
+    table.write_bytes(b"".join(lines[:3]) + lines[3][:50])        # row 3 cut short
+    cli(["repair", str(table)])
+    captured = capsys.readouterr()
+    assert captured.out == f"{table}: dropped row 3, its last line, cut short by an interrupted write\n"
+    assert captured.err == ""                                    # said once, not also as a warning
+    assert table.read_bytes() == b"".join(lines[:3])
+    table.write_bytes(b"".join(lines[:3] + lines[1:2]) + lines[3][:50])   # a repeat and a torn row
+    assert repair(table).report(table) == (f"{table}: dropped row 4, its last line, cut short by an interrupted "
+                                           "write; kept the first row of each of 1 repeated pulses and removed "
+                                           "rows 3 (1 rows)")
+    cli(["repair", str(table)])
+    assert capsys.readouterr().out == f"{table}: each pulse once, every line whole; nothing to repair\n"
+    assert table.read_bytes() == b"".join(lines[:3])
+
+
+def _as_a_user() -> list[str]:
+    """The command prefix that runs a child as any user meets file permissions:
+    as root, without root's overrides of them (``setpriv``), so that a
+    read-only folder is read-only to it; skips the test where it cannot."""
+    if os.geteuid() != 0:
+        return []
+    import shutil
+    if shutil.which("setpriv") is None:
+        pytest.skip("running as root, and no setpriv to run a child without root's file overrides")
+    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search,-fowner", "--inh-caps=-all"]
+    if subprocess.run(prefix + ["true"]).returncode != 0:
+        pytest.skip("running as root, and setpriv cannot drop root's file overrides here")
+    return prefix
+
+
+def test_a_sweep_that_completes_in_a_read_only_folder_succeeds_though_its_lock_file_stays(stub, tmp_path,
+                                                                                          fake_pulses, no_estimates):
+    column, _, script = _race(tmp_path, 2)
+    folder = tmp_path / "A"
+    folder.mkdir()
+    jw.sweep([column], [1e-5], ["P", "S"], table=folder / "sweep.csv", progress=False, duration=8e-3)
+    lock = folder / "sweep.csv.lock"
+    lock.write_text(f"pid {dead_pid()} on elsewhere\n")            # writable, left by a killed writer
+    prefix = _as_a_user()
+    folder.chmod(0o555)
+    try:
+        child = subprocess.run(prefix + [sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    finally:
+        folder.chmod(0o755)
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.splitlines()[-1] == f"4 pulses in {folder / 'sweep.csv'}"
+    assert "Traceback" not in child.stderr and "error" not in child.stderr
+    assert len(read_table(folder / "sweep.csv")) == 4
+    assert lock.read_text() == ""                        # emptied: the next writer finds no holder named
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", StaleLockWarning)
+        assert len(jw.sweep([column], [1e-5, 1e-2], ["P", "S"], table=folder / "sweep.csv", progress=False,
+                            duration=8e-3)) == 4
