@@ -50,9 +50,10 @@ import optax
 
 from jaxwave.column import Column
 from jaxwave.differentiable import differentiable_pulse, fixed_bins_of, forward_gradient
-from jaxwave.engine.runs import BATCH, shard_batch
+from jaxwave.engine.runs import BATCH, STEPS_PER_COLLISION, check_timestep, shard_batch
 from jaxwave.ensemble import satterthwaite_dof
-from jaxwave.material import Material
+from jaxwave.material import Material, effective_modulus
+from jaxwave.pulse import drive_speed
 from jaxwave.pulse_drive import KINDS
 from jaxwave.sensitivity import OBSERVABLES, TOP, observables_of
 from jaxwave.tables import read_table
@@ -64,6 +65,15 @@ ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "rho": "density", "mu":
            "damping": "damping_coefficient", "e": "damping_coefficient", "gamma_t": "tangential_damping"}
 PARAMETERS = ("youngs_modulus", "poisson_ratio", "density", "friction", "damping_coefficient",
               "tangential_damping")
+# Each observable's physical range (jaxwave.sensitivity.observables_of): a measured value outside it is refused.
+OBSERVABLE_RANGES = {
+    "speed_bed": ("> 0 m/s", lambda v: v > 0),
+    "speed_top": ("> 0 m/s", lambda v: v > 0),
+    "rotational_share": ("in [0, 1] (rotational KE over the total)", lambda v: 0 <= v <= 1),
+    "energy_decay": ("a finite number of 1/m", lambda v: True),
+    "vy_over_vx": (">= 0 (a ratio of peak speeds)", lambda v: v >= 0),
+    "induced_pressure": (">= 0 Pa (a peak rise of the stress)", lambda v: v >= 0),
+}
 
 
 def parameter_name(name: str) -> str:
@@ -118,6 +128,9 @@ class Observed:
             raise ValueError(f"target observable must be one of {OBSERVABLES}, got {name!r}")
         if not np.isfinite(self.value):
             raise ValueError(f"target observable {name} must be a finite number, got {self.value}")
+        valid, inside = OBSERVABLE_RANGES[name]
+        if not inside(self.value):
+            raise ValueError(f"target observable {name} must be {valid}, got {self.value:g}")
         if self.value == 0 and self.error is None:
             raise ValueError(f"target observable {name} is 0: give its error (its residual is relative without one)")
         if self.error is not None and not (np.isfinite(self.error) and self.error > 0):
@@ -162,6 +175,9 @@ class Target:
     observables: dict | None = None
 
     def __post_init__(self):
+        if self.column is None or (isinstance(self.column, str) and not self.column.strip()):
+            raise ValueError(f"a target needs a column (a shipped name, a file or a Column, or a list of them), "
+                             f"got {self.column!r}")
         if self.kind not in KINDS:
             raise ValueError(f"target kind must be one of {KINDS}, got {self.kind!r}")
         if not (np.isfinite(self.amplitude) and self.amplitude > 0):
@@ -178,6 +194,9 @@ class Target:
             raise ValueError(f"target wave_speed must be a positive number of m/s, got {self.wave_speed}")
         if self.arrival_times is not None and not np.isfinite(self.arrival_times).sum() >= 2:
             raise ValueError("target arrival_times need at least two measured (finite) bins")
+        if self.arrival_times is not None and np.nanmin(self.arrival_times) < 0:
+            raise ValueError(f"target arrival_times must be >= 0 s (after the pulse starts), got "
+                             f"{np.nanmin(self.arrival_times):g} s")
         if self.wave_speed_error is not None and not (np.isfinite(self.wave_speed_error)
                                                       and self.wave_speed_error > 0):
             raise ValueError(f"target wave_speed_error must be a positive number of m/s, got {self.wave_speed_error}")
@@ -213,6 +232,9 @@ def read_targets(path, column=None) -> list[Target]:
         try:
             speed, times, error, count = (_given(row.get(key)) for key in
                                           ("wave_speed", "arrival_times", "wave_speed_error", "wave_speed_n"))
+            if not (row.get("column") or column):
+                raise ValueError("the column cell is blank: name the column there, or pass it (read_targets(path, "
+                                 "column), jaxwave invert --column)")
             targets.append(Target(row.get("column") or column, row["kind"], float(row["amplitude"]),
                                   None if speed is None else float(speed), times,
                                   None if error is None else float(error),
@@ -452,8 +474,49 @@ def _checked(column, targets, params, initial, noise):
     return names, targets, initial
 
 
-def _minimise(loss, z, names, initial, steps, optimizer, tolerance, gradient_tolerance, progress):
-    """Optax steps on ``loss(z)``: (z, history, converged, evaluations)."""
+def _timestep_bounds(conditions, initial: Material) -> list:
+    """(scene, dt s, impact speed m/s, the largest E_eff / rho that dt
+    resolves, m^2/s^2) of each program: the timestep check
+    :func:`jaxwave.pulse` makes of its run (:func:`check_timestep`, at the
+    impact speed of the condition's largest amplitude), passed at
+    ``initial``; t_c (eq. 1) goes as (rho / E_eff)^(2/5)."""
+    out = []
+    for programs, amplitudes, _ in conditions:
+        for program in programs:
+            spec, column = program.reference.spec, program.reference.column
+            impact = max(1.0, 2 * drive_speed(spec.kind, float(max(amplitudes)), spec.period))
+            scene = spec.scene(column)
+            t_c = check_timestep(scene, initial, spec.dt, impact)
+            stiffest = float(effective_modulus(initial) / initial.density) * (t_c / (STEPS_PER_COLLISION
+                                                                                     * spec.dt)) ** 2.5
+            out.append((scene, spec.dt, impact, stiffest))
+    return out
+
+
+def _check_timestep(bounds, material: Material, names, step: int):
+    """Refuse ``material``, where the fit's ``step`` took it, if a pulse's dt
+    no longer resolves its collisions there (:func:`check_timestep`, as
+    :func:`jaxwave.pulse` refuses it), naming the bound on each fitted
+    parameter (the others at their values there)."""
+    for scene, dt, impact, stiffest in bounds:
+        try:
+            check_timestep(scene, material, dt, impact)
+        except ValueError as error:
+            e, nu, rho = (float(getattr(material, n)) for n in ("youngs_modulus", "poisson_ratio", "density"))
+            limits = {"youngs_modulus": f"youngs_modulus <= {stiffest * 2 * (1 - nu**2) * rho:.4g} Pa",
+                      "density": f"density >= {e / (2 * (1 - nu**2)) / stiffest:.4g} kg/m^3",
+                      "poisson_ratio": f"poisson_ratio^2 <= {1 - e / (2 * stiffest * rho):.4g}"}
+            units = {"youngs_modulus": " Pa", "density": " kg/m^3"}
+            reached = ", ".join(f"{n} = {float(getattr(material, n)):.4g}{units.get(n, '')}" for n in names)
+            bound = "; ".join(limits[n] for n in names if n in limits)
+            raise ValueError(f"step {step} of the fit took {reached}, outside what dt = {dt:g} s resolves: "
+                             f"E / (2 (1 - nu^2) rho) must stay <= {stiffest:.4g} m^2/s^2 ({bound}): {error}. "
+                             "Reduce dt, or check the targets: they ask for a stiffer or lighter material") from None
+
+
+def _minimise(loss, z, names, initial, steps, optimizer, tolerance, gradient_tolerance, progress, check):
+    """Optax steps on ``loss(z)``: (z, history, converged, evaluations);
+    ``check(z, step)`` refuses the point each step reaches."""
     if optimizer is None:
         opt, value_and_grad = optax.lbfgs(), optax.value_and_grad_from_state(loss)
     else:
@@ -488,6 +551,7 @@ def _minimise(loss, z, names, initial, steps, optimizer, tolerance, gradient_tol
         if value < tolerance or entry["gradient_norm"] < gradient_tolerance:
             converged = True
             break
+        check(new_z, k)
         z, state = new_z, new_state
     return z, history, converged, evaluations
 
@@ -578,6 +642,12 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         see (docs/validation.md, "Sensitivity to friction"). ``steps=0``
         gives the uncertainty at ``initial`` alone.
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
+
+    Targets outside their physical range (a share outside [0, 1], a speed
+    <= 0) are refused before any run; a step that takes the material where
+    dt no longer resolves a collision (:func:`jaxwave.engine.runs.check_timestep`,
+    as :func:`jaxwave.pulse` refuses it) stops the fit with a ``ValueError``
+    naming the bound on each fitted parameter.
     """
     if not (slopes == "forward" or (isinstance(slopes, (int, float)) and not isinstance(slopes, bool)
                                     and 0 < slopes < 1)):
@@ -586,15 +656,18 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
     names, targets, initial = _checked(column, targets, params, initial, noise)
     start = time.perf_counter()
-    residuals = _residual_fn(_conditions(targets, initial, pulse_options, bins), names, initial, bins, top)
+    conditions = _conditions(targets, initial, pulse_options, bins)
+    bounds = _timestep_bounds(conditions, initial)
+    residuals = _residual_fn(conditions, names, initial, bins, top)
 
     @forward_gradient    # one jvp per parameter, cheaper than the reverse sweep for one or two
     def loss(z):
         return jnp.mean(residuals(z)[0] ** 2)
 
     z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
-    z, history, converged, evaluations = _minimise(loss, z, names, initial, steps, optimizer, tolerance,
-                                                   gradient_tolerance, progress)
+    z, history, converged, evaluations = _minimise(
+        loss, z, names, initial, steps, optimizer, tolerance, gradient_tolerance, progress,
+        lambda at, step: _check_timestep(bounds, _material_at(at, names, initial), names, step))
     weighted = True in _with_errors(targets)
     values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted,
                                                                slopes)

@@ -120,3 +120,21 @@ def test_targets_read_from_a_sweep_table_with_blank_cells_and_a_torn_last_line(t
     table.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,,210\n")
     with pytest.raises(ValueError, match=r"target file .*ensemble.csv, line 2: target amplitude must be > 0, got nan"):
         read_targets(table)
+
+
+def test_a_blank_column_cell_is_named_with_its_line(tmp_path, capsys):
+    table = tmp_path / "targets.csv"
+    table.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,1e-3,210\n,P,2e-3,220\n")
+    blank = r"targets.csv, line 3: the column cell is blank: name the column there, or pass it"
+    with pytest.raises(ValueError, match=blank):
+        read_targets(table)
+    with pytest.raises(SystemExit) as stop:
+        cli(["invert", str(table)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and len(err.strip().splitlines()) == 1 and "None" not in err
+    assert err.strip().endswith("line 3: the column cell is blank: name the column there, or pass it "
+                                "(read_targets(path, column), jaxwave invert --column)")
+    assert read_targets(table, "seed-100Pa")[1].column == "seed-100Pa"
+    with pytest.raises(ValueError, match=r"a target needs a column \(a shipped name, a file or a Column, or a list "
+                                         r"of them\), got None"):
+        Target(None, "P", 1e-3, 210.0)

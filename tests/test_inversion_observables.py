@@ -3,7 +3,8 @@
 A hand-built program stands in for the simulator: its bins hold a
 rotational share mu / (1 + mu) and its arrivals a front at
 v = V0 sqrt(E / E0), so the recovered (E, mu), their standard errors and
-their t intervals follow by hand.
+their t intervals follow by hand. Its reference pulse is a default P pulse
+on a column of Hertz chains (the timestep check of each step reads it).
 """
 
 import math
@@ -13,9 +14,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import re
+
 import inverse.inversion as inversion
-from inverse.inversion import Observed, Target, invert_material
-from jaxwave.material import Material
+from inverse.inversion import OBSERVABLE_RANGES, Observed, Target, invert_material
+from jaxwave.column import chain_column
+from jaxwave.engine.runs import check_timestep
+from jaxwave.material import Material, hertz_collision_time
+from jaxwave.pulse_spec import PulseSpec
 from jaxwave.sensitivity import OBSERVABLES
 from jaxwave.wavespeed import bin_centres, speed_over
 
@@ -26,7 +32,7 @@ T_975_3 = 3.182446305284263      # two-sided 95 % Student-t quantile at 3 degree
 class ClosedFormProgram:
     """Bins and arrivals with closed-form observables (module docstring)."""
 
-    reference = types.SimpleNamespace(bed_height=HEIGHT)
+    reference = types.SimpleNamespace(bed_height=HEIGHT, column=chain_column(1000.0, n_layers=10), spec=PulseSpec())
 
     def bins(self, material, amplitude=None, axis_name=None):
         tke = jnp.ones((4, N_BINS))
@@ -88,10 +94,59 @@ def test_observable_residuals_are_relative_or_over_the_error_of_the_difference()
     ({"rotational_share": (0.1, None, 4)}, "needs an error"),
     ({"energy_decay": 0.0}, "is 0: give its error"),
     ([0.1], "must be a dict"),
+    ({"rotational_share": -0.1}, r"rotational_share must be in \[0, 1\] \(rotational KE over the total\), got -0.1$"),
+    ({"rotational_share": (1.5, 0.1)}, r"rotational_share must be in \[0, 1\] \(rotational KE over the total\), "
+                                       r"got 1.5$"),
+    ({"speed_bed": -200.0}, r"speed_bed must be > 0 m/s, got -200$"),
+    ({"speed_top": (0.0, 5.0)}, r"speed_top must be > 0 m/s, got 0$"),
+    ({"vy_over_vx": -0.2}, r"vy_over_vx must be >= 0 \(a ratio of peak speeds\), got -0.2$"),
+    ({"induced_pressure": -3.0}, r"induced_pressure must be >= 0 Pa \(a peak rise of the stress\), got -3$"),
+    ({"speed_bed": math.inf}, "speed_bed must be a finite number, got inf"),
 ])
 def test_bad_observable_targets_name_the_field(observables, message):
     with pytest.raises(ValueError, match=message):
         Target("c", "P", 1e-3, observables=observables)
+
+
+def test_every_observable_has_a_physical_range():
+    assert set(OBSERVABLE_RANGES) == set(OBSERVABLES)
+
+
+@pytest.mark.parametrize("target, message", [
+    (dict(observables={"rotational_share": -0.1}), "rotational_share must be in"),
+    (dict(observables={"rotational_share": 1.5}), "rotational_share must be in"),
+    (dict(wave_speed=-100.0), "wave_speed must be a positive number"),
+    (dict(wave_speed=math.nan), "wave_speed must be a positive number"),
+    (dict(arrival_times=np.array([-1e-4, 1e-4, 2e-4])), r"arrival_times must be >= 0 s .*, got -0.0001 s"),
+])
+def test_impossible_targets_are_refused_before_any_program_is_built(monkeypatch, target, message):
+    monkeypatch.setattr(inversion, "differentiable_pulse", lambda *a, **k: pytest.fail("a program was built"))
+    with pytest.raises(ValueError, match=message):
+        invert_material("seed-1000Pa", [dict(kind="P", amplitude=1e-3, **target)], params=("mu",),
+                        initial=Material(E0, 0.25, 2000.0, friction=0.5), progress=False)
+
+
+def test_a_step_past_the_stiffness_dt_resolves_is_refused_naming_the_bound(closed_form):
+    """A speed of 1e6 m/s asks for E ~ 1e16 Pa; the fit stops where the
+    default P pulse's dt = 1 us no longer resolves a collision, as
+    jaxwave.pulse would refuse it, and names that E."""
+    program, start = ClosedFormProgram(), Material(2.1e10, 0.25, 3200.0)
+    spec = program.reference.spec
+    impact = 2 * 2 * math.pi * spec.amplitude / spec.period                   # twice the drive's top speed
+    t_c = float(hertz_collision_time(start, 2 * 0.01, impact))               # the chains' grains: r = 1 cm
+    stiffest = start.youngs_modulus * (t_c / (10 * spec.dt)) ** 2.5           # t_c goes as E^(-2/5)
+    with pytest.raises(ValueError) as refused:
+        invert_material("chains", [Target("chains", "P", 1e-3, wave_speed=1e6)], initial=start, steps=30,
+                        bins=(7, 2), progress=False)
+    message = str(refused.value)
+    assert re.match(r"step \d+ of the fit took youngs_modulus = \S+ Pa, outside what dt = 1e-06 s resolves", message)
+    assert "dt must be <= t_c/10" in message and "Reduce dt" in message          # jaxwave.pulse's own check
+    bound = float(re.search(r"youngs_modulus <= (\S+) Pa", message).group(1))
+    assert bound == pytest.approx(stiffest, rel=1e-3)
+    scene = spec.scene(program.reference.column)
+    check_timestep(scene, Material(0.999 * bound, 0.25, 3200.0), spec.dt, impact)
+    with pytest.raises(ValueError, match="dt must be <= t_c/10"):
+        check_timestep(scene, Material(1.001 * bound, 0.25, 3200.0), spec.dt, impact)
 
 
 def test_observables_with_and_without_errors_do_not_mix(closed_form):
