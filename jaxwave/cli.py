@@ -403,7 +403,8 @@ def _add_compression(sub):
 def _add_fit(sub):
     fit = sub.add_parser("fit", help="fit v = a P^b to a sweep table")
     fit.add_argument("table", help="CSV with kind, stable_pressure, wave_speed columns")
-    fit.add_argument("--by", default=None, help="fit each value of this column separately (e.g. kind)")
+    fit.add_argument("--by", default=None, help="fit each value of this column separately (e.g. kind), or each "
+                                                "combination of several, comma-separated (kind,duration)")
     fit.add_argument("--pressure", default="stable_pressure", help="pressure column")
     fit.add_argument("--speed", default="wave_speed_fit", help="speed column")
     fit.add_argument("--shared", action="store_true", help="with --by: also one exponent shared by all")

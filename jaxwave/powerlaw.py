@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .tables import check_unique, read_table
+from .tables import NAMED, SETTINGS, check_unique, read_table, row_key, setting_text
 
 __all__ = ["JointPowerLawFit", "PowerLawFit", "SharedExponentFit", "fit_power_law", "fit_power_law_by_kind",
            "fit_table", "read_table"]
@@ -402,27 +402,72 @@ def fit_power_law_by_kind(table, shared_exponent: bool = False, *, pressure_key:
                             exponent_difference_err=difference_err, z=z, p_value=p_value)
 
 
-def fit_table(path, by: str | None = "kind", *, pressure_key: str = "stable_pressure",
+def fit_table(path, by: str | list | None = "kind", *, pressure_key: str = "stable_pressure",
               speed_key: str = "wave_speed", shared_exponent: bool = False, speed_err_key: str | None = None,
               **kw) -> dict:
     """Fit the CSV table at ``path`` (read by :func:`jaxwave.tables.read_table`);
     a JSON-ready dict. A table that holds a pulse twice is refused
-    (:func:`jaxwave.tables.check_unique`).
+    (:func:`jaxwave.tables.check_unique`), and so is one that holds rows of
+    one pulse (column, member, kind, amplitude) made with different settings
+    (another ``duration``), unless ``by`` separates them.
 
     by: the column to fit separately ("kind": P and S, with the exponent
-    test), or None for one fit over all rows. speed_err_key: a column of the
-    speeds' standard errors (weights; see :func:`fit_power_law`). kw go to
-    :func:`fit_power_law`.
+    test), several (a list, or comma-separated: "kind,duration" fits each
+    combination, named "P duration=0.004"), or None for one fit over all
+    rows. speed_err_key: a column of the speeds' standard errors (weights;
+    see :func:`fit_power_law`). kw go to :func:`fit_power_law`.
     """
     rows = read_table(path)
     check_unique(path, rows)
-    if by is None:
+    columns = [] if by is None else by.split(",") if isinstance(by, str) else list(by)
+    for key in columns:
+        _kinds(rows, key)
+    _check_one_setting_per_pulse(path, rows, columns)
+    if not columns:
         if shared_exponent:
             raise ValueError("shared_exponent needs by (e.g. by='kind')")
         err = None if speed_err_key is None else _column(rows, speed_err_key)
         fit = fit_power_law(_column(rows, pressure_key), _column(rows, speed_key), speed_err=err, **kw).to_dict()
     else:
-        fit = fit_power_law_by_kind(rows, shared_exponent, pressure_key=pressure_key, speed_key=speed_key,
-                                    kind_key=by, speed_err_key=speed_err_key, **kw).to_dict()
-    return {"table": str(path), "by": by, "pressure_key": pressure_key, "speed_key": speed_key,
-            "speed_err_key": speed_err_key, "n_rows": len(rows), "fit": fit}
+        key = columns[0] if len(columns) == 1 else GROUP
+        grouped = rows if len(columns) == 1 else [{**row, GROUP: _group_name(row, columns)} for row in rows]
+        fit = fit_power_law_by_kind(grouped, shared_exponent, pressure_key=pressure_key, speed_key=speed_key,
+                                    kind_key=key, speed_err_key=speed_err_key, **kw).to_dict()
+    return {"table": str(path), "by": columns[0] if len(columns) == 1 else columns or None,
+            "pressure_key": pressure_key, "speed_key": speed_key, "speed_err_key": speed_err_key,
+            "n_rows": len(rows), "fit": fit}
+
+
+GROUP = "group"                              # the column of a fit's group, when ``by`` names several
+PULSE = ("column", "member", "kind", "amplitude")
+
+
+def _group_name(row: dict, columns: list) -> str:
+    """A row's group when fitting by several ``columns``: "P duration=0.004"."""
+    return " ".join([setting_text(columns[0], row[columns[0]])]
+                    + [f"{k}={setting_text(k, row[k])}" for k in columns[1:]])
+
+
+def _check_one_setting_per_pulse(path, rows: list[dict], by: list) -> None:
+    """Refuse (ValueError) a table in which one pulse (its column, member,
+    kind and amplitude) has rows made with different settings that the fit
+    would mix: rows that differ in a column of ``by`` are fitted apart."""
+    header = rows[0] if rows else {}
+    if not set(NAMED) <= set(header):
+        return
+    keys = tuple(k for k in PULSE if k in header) + tuple(k for k in by if k not in PULSE)
+    first = {}
+    for number, row in enumerate(rows, start=1):
+        earlier = first.setdefault(row_key(row, keys), number)
+        if earlier == number:
+            continue
+        other = rows[earlier - 1]
+        differ = [k for k in SETTINGS if k in header and setting_text(k, row[k]) != setting_text(k, other[k])]
+        values = ", ".join(f"{k} {setting_text(k, other[k]) or 'blank'} and {setting_text(k, row[k]) or 'blank'}"
+                           for k in differ)
+        member = f", member {setting_text('member', row['member']) or 0}" if "member" in header else ""
+        apart = list(by) + differ
+        raise ValueError(f"{path}: rows {earlier} and {number} are one pulse ({row['column']}{member}, "
+                         f"{row['kind']}, amplitude {float(row['amplitude']):g}) made with different settings "
+                         f"({values}): one fit would mix them; fit each setting apart with by={apart!r} "
+                         f"(`jaxwave fit --by {','.join(apart)}`), or fit a table of one setting")

@@ -550,3 +550,38 @@ def test_a_sweep_that_completes_in_a_read_only_folder_succeeds_though_its_lock_f
         warnings.simplefilter("error", StaleLockWarning)
         assert len(jw.sweep([column], [1e-5, 1e-2], ["P", "S"], table=folder / "sweep.csv", progress=False,
                             duration=8e-3)) == 4
+
+
+def test_fit_refuses_rows_of_one_pulse_made_with_different_settings_unless_by_separates_them(tmp_path, capsys):
+    import json
+    from jaxwave.cli import main as cli
+    from jaxwave.powerlaw import fit_table
+    table = tmp_path / "sweep.csv"
+    lines = ["column,member,kind,amplitude,duration,stable_pressure,wave_speed_fit"]
+    for duration, scale in ((0.008, 1.0), (0.004, 1.1)):
+        for pressure in (100, 1000, 10000):
+            lines += [f"seed-{pressure}Pa,0,{kind},0.001,{duration},{pressure},{scale * a * pressure ** 0.25}"
+                      for kind, a in (("P", 20.0), ("S", 12.0))]
+    table.write_text("\n".join(lines) + "\n")
+    with pytest.raises(SystemExit) as refused:
+        cli(["fit", str(table), "--by", "kind"])
+    assert refused.value.code == 2
+    assert capsys.readouterr().err == (
+        f"jaxwave fit: error: {table}: rows 1 and 7 are one pulse (seed-100Pa, member 0, P, amplitude 0.001) made "
+        "with different settings (duration 0.008 and 0.004): one fit would mix them; fit each setting apart with "
+        "by=['kind', 'duration'] (`jaxwave fit --by kind,duration`), or fit a table of one setting\n")
+    with pytest.raises(ValueError, match=r"fit each setting apart with by=\['duration'\]"):
+        fit_table(table, by=None)
+    cli(["fit", str(table), "--by", "kind,duration", "--json", "-"])
+    result = json.loads(capsys.readouterr().out)
+    fits = result["fit"]["fits"]
+    assert result["by"] == ["kind", "duration"] and sorted(fits) == [
+        "P duration=0.004", "P duration=0.008", "S duration=0.004", "S duration=0.008"]
+    assert all(f["n"] == 3 and f["b"] == pytest.approx(0.25, abs=1e-9) for f in fits.values())
+    assert fits["P duration=0.004"]["a"] == pytest.approx(1.1 * fits["P duration=0.008"]["a"], rel=1e-9)
+    assert fit_table(table, by="duration", speed_key="wave_speed_fit")["fit"]["kinds"] == ["0.004", "0.008"]
+    from jaxwave.powerlaw import _check_one_setting_per_pulse
+    for setting in ("frictionless", "mindlin"):                  # a study's tables: each pulse with one setting
+        for name in ("sweep.csv", "ensemble.csv"):
+            shipped = os.path.join(TESTS, "..", "docs", "results", setting, name)
+            _check_one_setting_per_pulse(shipped, read_table(shipped), [])
