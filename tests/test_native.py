@@ -95,7 +95,7 @@ def test_every_output_matches_the_xla_kernel(top, friction, damping, history_sca
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, history_scale)
     for with_energy in (False, True):
         xla = contact_forces(material, kernel, inputs, radius, mass, member_inv, with_energy)
-        compiled = native.contact_forces_fn(contact_forces)(material, kernel, inputs, radius, mass, member_inv,
+        compiled = native.compiled_contacts(material, kernel, inputs, radius, mass, member_inv,
                                                              with_energy)
         _assert_contacts_close(type(xla)(*compiled), xla, rtol=1e-12)
     assert float(jnp.abs(xla.force).max()) > 0
@@ -105,7 +105,7 @@ def test_float32_matches_the_xla_kernel(top):
     material = _material(top, 0.5, "viscoelastic", jnp.float32)
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7, precision="f32")
     xla = contact_forces(material, kernel, inputs, radius, mass, member_inv, True)
-    compiled = native.contact_forces_fn(contact_forces)(material, kernel, inputs, radius, mass, member_inv, True)
+    compiled = native.compiled_contacts(material, kernel, inputs, radius, mass, member_inv, True)
     assert xla.force.dtype == jnp.float32
     _assert_contacts_close(type(xla)(*compiled), xla, rtol=2e-5)
 
@@ -115,7 +115,7 @@ def test_the_two_history_copies_of_a_pair_are_exact_opposites(top):
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
     idx = np.asarray(inputs.grain_rows.idx)
     n = idx.shape[0]
-    out = native.contact_forces_fn(contact_forces)(material, kernel, inputs, radius, mass, member_inv, False)
+    out = native.compiled_contacts(material, kernel, inputs, radius, mass, member_inv, False)
     history = np.asarray(out[2])
     pairs = [(i, k, j, list(idx[j]).index(i)) for i in range(n) for k, j in enumerate(idx[i]) if i < j < n]
     mine = np.array([history[i, k] for i, k, _, _ in pairs])
@@ -124,36 +124,35 @@ def test_the_two_history_copies_of_a_pair_are_exact_opposites(top):
     np.testing.assert_array_equal(mine, -theirs)
 
 
-def test_derivatives_are_the_xla_kernels(top):
+def test_differentiated_values_are_the_compiled_kernels(top):
+    """Under jvp and grad the values are the compiled call's, bit for bit
+    (the derivatives come beside them, tested below)."""
     material = _material(top, 0.5, "viscoelastic")
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
-    compiled = native.contact_forces_fn(contact_forces)
 
-    def force_of(kernel_fn, log_e, position):
+    def force_of(log_e, position):
         mat = dataclasses.replace(material, youngs_modulus=material.youngs_modulus * jnp.exp(log_e))
-        return tuple(kernel_fn(mat, kernel, inputs._replace(position=position), radius, mass, member_inv,
-                               False))[0]
+        return tuple(native.compiled_contacts(mat, kernel, inputs._replace(position=position), radius, mass,
+                                              member_inv, False))[0]
 
     x = inputs.position
     tangent = jnp.asarray(np.random.default_rng(1).normal(0.0, 1e-7, x.shape))
 
     @jax.jit
-    def jvp_and_grad(tangent):   # both kernels in one program (compiled once, not op by op)
-        jvps = [jax.jvp(lambda e, p: force_of(f, e, p), (0.0, x), (1.0, tangent)) for f in (compiled, contact_forces)]
-        grads = [jax.grad(lambda p: jnp.sum(force_of(f, 0.0, p) ** 2))(x) for f in (compiled, contact_forces)]
-        return jvps, grads
+    def values(tangent):
+        primal, _ = jax.jvp(force_of, (0.0, x), (1.0, tangent))
+        value, _ = jax.value_and_grad(lambda p: jnp.sum(force_of(0.0, p) ** 2))(x)
+        return primal, value, force_of(0.0, x)
 
-    [(primal_n, jvp_n), (primal_x, jvp_x)], (grad_n, grad_x) = jvp_and_grad(tangent)
-    np.testing.assert_array_equal(primal_n, primal_x)   # differentiated, the values are the XLA kernel's too
-    # The same tangent arithmetic, fused by XLA in two places of one program: equal to rounding.
-    np.testing.assert_allclose(jvp_n, jvp_x, rtol=0, atol=1e-12 * float(jnp.abs(jvp_x).max()))
-    np.testing.assert_allclose(grad_n, grad_x, rtol=0, atol=1e-12 * float(jnp.abs(grad_x).max()))
+    primal, value, plain = values(tangent)
+    np.testing.assert_array_equal(primal, plain)
+    assert float(value) == float(jnp.sum(plain ** 2))
 
 
 def test_a_vmapped_call_is_the_calls_one_by_one(top):
     material = _material(top, 0.5, "viscoelastic")
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
-    compiled = native.contact_forces_fn(contact_forces)
+    compiled = native.compiled_contacts
     shifts = jnp.asarray([0.0, 2e-7])
 
     def force(shift):
@@ -171,7 +170,7 @@ def test_the_history_written_over_its_input_leaves_the_callers_array_alone(top):
     vmapped over histories, and the new history is the XLA kernel's."""
     material = _material(top, 0.5, "viscoelastic")
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7)
-    compiled = native.contact_forces_fn(contact_forces)
+    compiled = native.compiled_contacts
     kept = np.asarray(inputs.history).copy()
 
     def new_history(history):
@@ -242,3 +241,95 @@ def test_a_run_on_either_kernel_agrees_and_a_missing_compiler_falls_back(tmp_pat
     a, b = np.asarray(compiled["position"]), np.asarray(fallback["position"])
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
     assert not np.array_equal(a, b)   # two kernels (their sums differ in order), not one twice
+
+
+def _all_inputs(top, material, history_scale, energy, seed=2):
+    """The contact call as a function of every differentiable input, its
+    primals and random tangents. The radii grow by 1e-7 of themselves (~2 nm),
+    so that no contact overlaps by a mere rounding of its distance (a tangent
+    of sqrt(overlap) there is rounding noise in either kernel)."""
+    kernel, inputs, radius, mass, member_inv = _inputs(top, material, history_scale)
+    radius = radius * (1.0 + 1e-7)
+    rng = np.random.default_rng(seed)
+
+    def like(x, scale):
+        return None if x is None else jnp.asarray(rng.normal(0.0, scale, jnp.shape(x)), jnp.asarray(x).dtype)
+
+    def f(kernel_fn, mat, position, velocity, omega, history, wall_history, body_history, r, m, m_inv):
+        moved = inputs._replace(position=position, velocity=velocity, angular_velocity=omega, history=history,
+                                wall_history=wall_history, body_history=body_history)
+        return tuple(kernel_fn(mat, kernel, moved, r, m, m_inv, energy))[:-1]   # the strain has no derivative
+
+    primals = (material, inputs.position, inputs.velocity, inputs.angular_velocity, inputs.history,
+               inputs.wall_history, inputs.body_history, radius, mass, member_inv)
+    scales = (1e-8, 1e-3, 1.0, history_scale, history_scale, history_scale, 1e-6, 1e-4, 1e-3)
+    tangents = (jax.tree.map(lambda x: 1e-3 * jnp.asarray(x), material),
+                *(like(x, s) for x, s in zip(primals[1:], scales)))
+    return f, primals, tangents
+
+
+def _relative(a, b):
+    """||a - b|| / ||b|| over a tuple of arrays (None skipped)."""
+    pairs = [(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))]
+    num = sum(float(jnp.sum((x - y) ** 2)) for x, y in pairs)
+    return np.sqrt(num / sum(float(jnp.sum(y ** 2)) for _, y in pairs))
+
+
+@pytest.mark.parametrize("friction,damping,history_scale", [   # histories of 1e-9 m: mostly sticking; 1e-6: sliding
+    (0.0, None, 1e-9), (0.5, "viscoelastic", 1e-9), (0.5, "viscoelastic", 1e-6), (0.3, "tsuji", 1e-6),
+    (0.3, "coeff_restitution", 1e-9)])
+def test_the_tangent_and_adjoint_calls_are_the_xla_kernels_derivatives(top, friction, damping, history_scale):
+    """Every output's JVP along random tangents of every input (positions,
+    velocities, spins, histories, radii, masses, the material), grains, floor
+    and piston members, equals the XLA kernel's to 1e-12; the adjoint passes
+    the dot-product test <w, J v> = <J^T w, v> and equals the XLA kernel's
+    VJP. The XLA kernel's derivatives are taken op by op: fused by jit they
+    round worse (its own eager and jitted JVPs differ by up to ~6e-12)."""
+    material = _material(top, friction, damping)
+    f, primals, tangents = _all_inputs(top, material, history_scale, energy=True)
+
+    def compiled(*a):
+        return f(native.compiled_contacts, *a)
+
+    def xla(*a):
+        return f(contact_forces, *a)
+
+    jvp = jax.jit(lambda p, t: jax.jvp(compiled, p, t)[1])(primals, tangents)
+    w = jax.tree.map(lambda y: jnp.sin(jnp.arange(y.size, dtype=y.dtype).reshape(y.shape)), jvp)
+    vjp = jax.jit(lambda p, w: jax.vjp(compiled, *p)[1](w))(primals, w)
+    with jax.disable_jit():
+        jvp_xla = jax.jvp(xla, primals, tangents)[1]
+        vjp_xla = jax.vjp(xla, *primals)[1](w)
+    assert _relative(jvp, jvp_xla) < 1e-12
+    assert _relative(vjp, vjp_xla) < 1e-12
+    lhs = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(w), jax.tree.leaves(jvp)))
+    rhs = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(vjp), jax.tree.leaves(tangents)))
+    assert abs(lhs - rhs) <= 1e-12 * abs(lhs)
+    assert float(jnp.abs(jvp[0]).max()) > 0 and (friction == 0 or float(jnp.abs(vjp[0].friction)) > 0)
+
+
+def test_tangents_along_a_vmapped_axis_are_the_tangents_one_by_one(top):
+    """jax.jacfwd's k directions run as one call (lanes of one pass) and give
+    what k separate JVPs give, bit for bit; reverse mode through a vmap (the
+    batched transpose) gives each member's own gradient."""
+    material = _material(top, 0.5, "viscoelastic")
+    f, primals, tangents = _all_inputs(top, material, 1e-7, energy=False)
+    x = primals[1]
+    directions = jnp.stack([tangents[1], -2.0 * tangents[1], tangents[1] ** 2 / 1e-8])
+
+    def force(position):
+        return f(native.compiled_contacts, primals[0], position, *primals[2:])[0]
+
+    @jax.jit
+    def both(directions):
+        lanes = jax.vmap(lambda t: jax.jvp(force, (x,), (t,))[1])(directions)
+        single = [jax.jvp(force, (x,), (t,))[1] for t in directions]
+        shifts = jnp.asarray([0.0, 1e-8])
+        batched = jax.grad(lambda s: jnp.sum(jax.vmap(lambda d: jnp.sum(force(x + d) ** 2))(s)))(shifts)
+        apart = [jax.grad(lambda d: jnp.sum(force(x + d) ** 2))(d) for d in shifts]
+        return lanes, single, batched, apart
+
+    lanes, single, batched, apart = both(directions)
+    for k in range(3):
+        np.testing.assert_array_equal(lanes[k], single[k])
+    np.testing.assert_allclose(batched, jnp.stack(apart), rtol=1e-12)

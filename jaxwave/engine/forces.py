@@ -352,12 +352,13 @@ def contact_forces_fn(terms: Terms, dt: float, lateral_width: float | None) -> C
     """``contacts(material, inputs, radius, mass, member_inverse_mass,
     with_energy) -> Contacts`` for scenes of ``terms`` (:func:`contact_forces`)."""
     kernel = KernelShape(terms, float(dt), lateral_width)
-    compiled = native.contact_forces_fn(contact_forces) if native.available() else None
+    kernel_fn = contact_forces
+    if native.available():
+        def kernel_fn(*args):
+            return Contacts(*native.compiled_contacts(*args))
 
     def contacts(material, inputs: ContactInputs, radius, mass, member_inverse_mass, with_energy: bool):
-        if compiled is not None:
-            return Contacts(*compiled(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy))
-        return contact_forces(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
+        return kernel_fn(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
 
     return contacts
 

@@ -6,10 +6,11 @@ evaluates every partner it touches from its own side, as the XLA kernel
 does (the arithmetic is antisymmetric term by term, so a pair's two
 evaluations and its two history copies are exact opposites), partners that
 do not touch skipped, the rows split over XLA's intra-op threads with every
-sum in a fixed order. Its derivatives are the XLA kernel's:
-:func:`contact_forces_fn` wraps it in a ``jax.custom_jvp`` whose rule is
-the XLA kernel's JVP, so forward and reverse mode are those of the
-pure-JAX code, values included.
+sum in a fixed order. :func:`compiled_contacts` is the call with its own
+derivatives: a ``jax.custom_jvp`` whose rule is the compiled tangent call,
+transposed by the compiled adjoint call in reverse mode
+(:mod:`jaxwave.engine.native.derivatives`), each agreeing with the XLA
+kernel's derivatives to rounding (tests/test_native.py).
 
 How it is built and loaded: :mod:`jaxwave.engine.native.build`. Any
 backend but the CPU keeps the XLA kernel.
@@ -18,15 +19,18 @@ backend but the CPU keeps the XLA kernel.
 from __future__ import annotations
 
 import functools
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
 from ...material import effective_modulus, effective_shear_modulus
+from . import derivatives
 from .build import load_library, requested_kernel
+from .derivatives import PRIMAL_ARGS, RESULTS
 
 TARGET = "jaxwave_contacts"
+SYMBOLS = {TARGET: "JaxwaveContacts", derivatives.TANGENT_TARGET: "JaxwaveContactsTangent",
+           derivatives.ADJOINT_TARGET: "JaxwaveContactsAdjoint"}
 DAMPING_CODES = {None: 0, "viscoelastic": 1, "tsuji": 2, "coeff_restitution": 3}
 
 
@@ -39,7 +43,8 @@ def available() -> bool:
     library = load_library()
     if library is None:
         return False
-    jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(library.JaxwaveContacts), platform="cpu")
+    for target, symbol in SYMBOLS.items():
+        jax.ffi.register_ffi_target(target, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
     return True
 
 
@@ -63,58 +68,79 @@ def _shapes(terms, inputs, with_energy: bool):
         (n_particles,) if with_energy else none, (), () if with_energy else none))
 
 
-def _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
-    """:func:`jaxwave.engine.forces.contact_forces` as the custom call: the
-    fields of its ``Contacts``, in order."""
+def _arrays(material, kernel, inputs, radius, mass, member_inverse_mass) -> dict:
+    """The custom calls' primal arguments, by name in :data:`PRIMAL_ARGS`'s
+    order: (0,) (rows (0, 0)) for what a scene lacks."""
     terms = kernel.terms
     dtype = inputs.position.dtype
     empty = jnp.zeros((0,), dtype)
-    no_rows = jnp.zeros((0, 0), jnp.int32)
 
     def given(x, present=True):
         return x if present and x is not None else empty
 
     frictional, bodies = terms.frictional, bool(terms.n_bodies)
-    # With friction the new grain history is written over the old one (a row
-    # reads its own slots' history before it writes them): no copy per step.
-    call = jax.ffi.ffi_call(TARGET, _shapes(terms, inputs, with_energy), vmap_method="sequential",
-                            input_output_aliases={9: 2} if frictional else None)
-    out = call(_params(material, kernel, dtype), inputs.position, inputs.velocity,
-               given(inputs.angular_velocity, frictional), radius, 1.0 / mass, given(member_inverse_mass, bodies),
-               inputs.grain_rows.idx.astype(jnp.int32),
-               inputs.body_idx.astype(jnp.int32) if bodies else no_rows,
-               given(inputs.history, frictional), given(inputs.wall_history, frictional and terms.wall),
-               given(inputs.body_history, frictional and bodies),
-               damping=DAMPING_CODES[material.damping], frictional=int(frictional), wall=int(terms.wall),
-               energy=int(with_energy))
+    return dict(params=_params(material, kernel, dtype), position=inputs.position, velocity=inputs.velocity,
+                angular_velocity=given(inputs.angular_velocity, frictional), radius=radius, inverse_mass=1.0 / mass,
+                member_inverse_mass=given(member_inverse_mass, bodies), idx=inputs.grain_rows.idx.astype(jnp.int32),
+                body_idx=inputs.body_idx.astype(jnp.int32) if bodies else jnp.zeros((0, 0), jnp.int32),
+                history=given(inputs.history, frictional), wall_history=given(inputs.wall_history,
+                                                                              frictional and terms.wall),
+                body_history=given(inputs.body_history, frictional and bodies))
+
+
+def attributes(material, kernel, with_energy: bool) -> dict:
+    """The custom calls' attributes: which terms the scene has."""
+    terms = kernel.terms
+    return dict(damping=DAMPING_CODES[material.damping], frictional=int(terms.frictional), wall=int(terms.wall),
+                energy=int(with_energy))
+
+
+def _fields(kernel, inputs, out, with_energy: bool) -> tuple:
+    """The call's results as the fields of ``Contacts``: None for what the
+    scene lacks, the input histories where it has no new ones."""
+    terms = kernel.terms
+    f, bodies = terms.frictional, bool(terms.n_bodies)
     force, torque, history, wall_history, body_history, pair_energy, wall_energy, virial, wall_force, strain = out
-    return (force, torque if frictional else None, history if frictional else None,
-            wall_history if frictional and terms.wall else inputs.wall_history,
-            body_history if frictional and bodies else inputs.body_history,
+    return (force, torque if f else None, history if f else None,
+            wall_history if f and terms.wall else inputs.wall_history,
+            body_history if f and bodies else inputs.body_history,
             pair_energy if with_energy else None, wall_energy if with_energy and terms.wall else None,
             virial if with_energy else None, wall_force, strain if with_energy else None)
 
 
-def contact_forces_fn(reference: Callable) -> Callable:
-    """``contacts(material, kernel, inputs, radius, mass, member_inverse_mass,
-    with_energy)``: the fields of ``reference``'s result (a tuple) from the
-    custom call, with the derivatives of ``reference``
-    (:func:`jaxwave.engine.forces.contact_forces`). Differentiated, the
-    whole contact computation is ``reference``'s, values and tangents: XLA
-    fuses a JVP with its own primal (custom-call values with these tangents
-    cost 1.2-2.3x more)."""
+def _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
+    """:func:`jaxwave.engine.forces.contact_forces` as the custom call: the
+    fields of its ``Contacts``, in order."""
+    arrays = _arrays(material, kernel, inputs, radius, mass, member_inverse_mass)
+    # With friction the new grain history is written over the old one (a row
+    # reads its own slots' history before it writes them): no copy per step.
+    aliases = {PRIMAL_ARGS.index("history"): RESULTS.index("history")} if kernel.terms.frictional else None
+    call = jax.ffi.ffi_call(TARGET, _shapes(kernel.terms, inputs, with_energy), vmap_method="sequential",
+                            input_output_aliases=aliases)
+    out = call(*(arrays[name] for name in PRIMAL_ARGS), **attributes(material, kernel, with_energy))
+    return _fields(kernel, inputs, out, with_energy)
 
-    def contacts(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool):
-        @jax.custom_jvp
-        def native(material, inputs, radius, mass, member_inverse_mass):
-            return _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
 
-        @native.defjvp
-        def _jvp(primals, tangents):
-            def xla(material, inputs, radius, mass, member_inverse_mass):
-                return tuple(reference(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy))
-            return jax.jvp(xla, primals, tangents)
+def compiled_contacts(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy: bool) -> tuple:
+    """The fields of :func:`jaxwave.engine.forces.contact_forces`'s result
+    (a tuple) from the custom call, differentiable in forward and reverse
+    mode through the tangent and adjoint calls
+    (:mod:`jaxwave.engine.native.derivatives`)."""
 
-        return native(material, inputs, radius, mass, member_inverse_mass)
+    @jax.custom_jvp
+    def native(material, inputs, radius, mass, member_inverse_mass):
+        return _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
 
-    return contacts
+    @functools.partial(native.defjvp, symbolic_zeros=True)
+    def _jvp(primals, tangents):
+        material, inputs, radius, mass, member_inverse_mass = primals
+        out = _call(material, kernel, inputs, radius, mass, member_inverse_mass, with_energy)
+        arrays = _arrays(material, kernel, inputs, radius, mass, member_inverse_mass)
+        linear = derivatives.linear_arguments(arrays, primals, tangents, lambda m: _params(m, kernel, mass.dtype))
+        shapes = _shapes(kernel.terms, inputs, with_energy)[:len(RESULTS) - 1]
+        d = derivatives.contact_tangents(arrays, linear, shapes, attributes(material, kernel, with_energy))
+        d_strain = None if out[-1] is None else jnp.zeros_like(out[-1])
+        return out, _fields(kernel, derivatives.input_tangents(primals[1], tangents[1]), (*d, d_strain),
+                            with_energy)
+
+    return native(material, inputs, radius, mass, member_inverse_mass)

@@ -57,6 +57,7 @@ import jax
 from ...compile_cache import cache_directory
 
 SOURCE = Path(__file__).with_name("contacts.cc")
+HEADERS = ("law.h", "dual.h", "scene.h", "blocks.h", "tangent.h", "adjoint.h")   # what SOURCE includes
 KERNELS = ("native", "xla")
 SYMBOL = "JaxwaveContacts"
 COMPILING = "jaxwave: compiling the contact kernel (once per machine) ..."
@@ -144,11 +145,12 @@ def _run(command: list[str], timeout: float) -> str:
 
 def library_name(compiler: list[str], version: str) -> str:
     """The kernel library's file name for ``compiler`` (whose ``--version``
-    prints ``version``): it changes with the source, the command, the
+    prints ``version``): it changes with the source and its headers, the command, the
     compiler's version and the jaxlib version."""
     import jaxlib
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), shlex.join(_compile_command(compiler, Path("out"))).encode(),
+    sources = b"".join(SOURCE.with_name(name).read_bytes() for name in (SOURCE.name, *HEADERS))
+    for part in (sources, shlex.join(_compile_command(compiler, Path("out"))).encode(),
                  version.encode(), f"{jaxlib.__version__} {platform.machine()} {platform.system()}".encode()):
         key.update(hashlib.sha256(part).digest())
     return f"contacts-{key.hexdigest()[:16]}.so"

@@ -12,180 +12,19 @@
 // kernel's (jaxwave/engine/native/__init__.py).
 
 #include <algorithm>
-#include <atomic>
-#include <cmath>
-#include <condition_variable>
 #include <cstdint>
-#include <limits>
-#include <memory>
-#include <mutex>
 #include <vector>
 
+#include "blocks.h"
+#include "law.h"
+#include "scene.h"
+#include "adjoint.h"
+#include "tangent.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
 
-namespace {
-
-enum Damping : int64_t { kUndamped = 0, kViscoelastic = 1, kTsuji = 2, kRestitution = 3 };
-
-// The material and step: E_eff, G_eff (Pa), mu, the damping coefficient (c
-// or e), x_gamma_t, dt (s), lateral width L (m; 0: not periodic).
-template <typename T>
-struct Law {
-  T e_eff, g_eff, mu, c, x_gamma_t, dt, width, inverse_width;   // 1 / L as space.minimum_image takes it
-  int64_t damping;
-  bool frictional;
-  T damping_factor;   // of sqrt(m_eff k_n) (tsuji) or sqrt(1.5 k_n m_eff) (coeff_restitution)
-};
-
-template <typename T>
-inline T Dot(const T* a, const T* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
-
-template <typename T>
-inline void Cross(const T* a, const T* b, T* out) {
-  out[0] = a[1] * b[2] - a[2] * b[1];
-  out[1] = a[2] * b[0] - a[0] * b[2];
-  out[2] = a[0] * b[1] - a[1] * b[0];
-}
-
-// q rounded to the nearest integer, halves to even (jnp.round), without a
-// branch or a library call: exact for |q| < 2^(digits - 2).
-template <typename T>
-inline T RoundHalfEven(T q) {
-  constexpr T big = T(1.5) * T(int64_t{1} << (std::numeric_limits<T>::digits - 1));
-  return (q + big) - big;   // IEEE arithmetic: not folded without -ffast-math
-}
-
-// space.minimum_image: d - L round(d / L) (width 0: not periodic).
-template <typename T>
-inline T MinimumImage(T d, T width, T inverse_width) {
-  return width > 0 ? d - width * RoundHalfEven(d * inverse_width) : d;
-}
-
-template <typename T>
-T TsujiAlpha(T e) {
-  const T c[7] = {T(1.2728), T(-4.2783), T(11.087), T(-22.348), T(27.467), T(-18.022), T(4.8218)};
-  T power = 1, sum = 0;
-  for (int k = 0; k < 7; ++k, power *= e) sum += c[k] * power;
-  return sum;
-}
-
-template <typename T>
-T DampingFactor(int64_t damping, T c) {
-  if (damping == kTsuji) return std::sqrt(T(2)) * TsujiAlpha(c);
-  if (damping != kRestitution) return 0;
-  T log_e = std::log(c);
-  return -T(2) * std::sqrt(T(5) / T(6)) * log_e / std::sqrt(T(M_PI) * T(M_PI) + log_e * log_e);
-}
-
-// eta_n (kg/s) of a touching contact (contact_law.normal_damping_coefficient)
-// for one damping model.
-template <typename T, int64_t kDamping>
-inline T DashpotOf(const Law<T>& law, T a, T m_eff) {
-  T k_n = (T(4) / T(3)) * law.e_eff * a;
-  if constexpr (kDamping == kViscoelastic) return law.c * a * m_eff;
-  if constexpr (kDamping == kTsuji) return law.damping_factor * std::sqrt(m_eff * k_n);
-  if constexpr (kDamping == kRestitution) return law.damping_factor * std::sqrt(T(1.5) * k_n * m_eff);
-  return T(0);
-}
-
-template <typename T>
-inline T NormalDamping(const Law<T>& law, T a, T m_eff) {
-  if (law.damping == kViscoelastic) return DashpotOf<T, kViscoelastic>(law, a, m_eff);
-  if (law.damping == kTsuji) return DashpotOf<T, kTsuji>(law, a, m_eff);
-  return DashpotOf<T, kRestitution>(law, a, m_eff);
-}
-
-// One touching contact seen from i's side: the force on i (N), n x F_t
-// (N; the torque on either partner is -lever times it) and the new history (m).
-template <typename T>
-struct Result {
-  T force[3], moment[3], history[3], normal_force;
-};
-
-// contact_law.mindlin_force on a touching contact whose normal force f_n,
-// contact radius a and dashpot eta_n are known: writes F_t, n x F_t and the
-// new history (m). normal: unit, from the partner to i; v_rel = v_i - v_j;
-// spin = R_i w_i + R_j w_j. Without branches (the sliding case is a
-// select), so that a loop of it vectorises; kDamped: a tangential dashpot.
-template <typename T, bool kDamped>
-inline void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
-                       const T* history, T* f_t, T* moment, T* xi) {
-  T rot[3], v_t[3], projected[3];
-  Cross(spin, normal, rot);
-  T cv[3] = {v_rel[0] - rot[0], v_rel[1] - rot[1], v_rel[2] - rot[2]};
-  T cv_n = Dot(cv, normal);
-  for (int c = 0; c < 3; ++c) v_t[c] = cv[c] - cv_n * normal[c];
-  T old_len2 = Dot(history, history);
-  T h_n = Dot(history, normal);
-  for (int c = 0; c < 3; ++c) projected[c] = history[c] - h_n * normal[c];
-  T new_len2 = Dot(projected, projected);
-  T scale = std::sqrt(old_len2 / new_len2);   // computed either way, then selected: no branch
-  scale = new_len2 > 0 ? scale : T(0);
-  for (int c = 0; c < 3; ++c) xi[c] = scale * projected[c] + law.dt * v_t[c];
-  T k_t = T(8) * law.g_eff * a;
-  T eta_t = law.x_gamma_t * eta;
-  for (int c = 0; c < 3; ++c) f_t[c] = kDamped ? -k_t * xi[c] - eta_t * v_t[c] : -k_t * xi[c];
-  T f_len2 = Dot(f_t, f_t);
-  T cap = law.mu * std::abs(f_n);
-  bool sliding = f_len2 > cap * cap;
-  T ratio = cap / std::sqrt(f_len2), minus_compliance = T(-1) / k_t;   // used only when sliding
-  for (int c = 0; c < 3; ++c) {
-    T capped = f_t[c] * ratio;
-    T slip = minus_compliance * (kDamped ? capped + eta_t * v_t[c] : capped);
-    f_t[c] = sliding ? capped : f_t[c];
-    xi[c] = sliding ? slip : xi[c];
-  }
-  Cross(normal, f_t, moment);
-}
-
-// contact_law.normal_force, then contact_law.mindlin_force with friction.
-template <typename T>
-inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
-                     const T* spin, const T* history, Result<T>& out) {
-  T a = std::sqrt(r_eff * overlap);
-  T f_n = (T(4) / T(3)) * law.e_eff * a * overlap;
-  T eta = 0;
-  if (law.damping != kUndamped) {
-    eta = NormalDamping(law, a, m_eff);
-    f_n -= eta * Dot(v_rel, normal);
-  }
-  out.normal_force = f_n;
-  for (int c = 0; c < 3; ++c) out.force[c] = f_n * normal[c];
-  if (!law.frictional) return;
-  T f_t[3];
-  if (law.damping != kUndamped)
-    Tangential<T, true>(law, normal, a, f_n, eta, v_rel, spin, history, f_t, out.moment, out.history);
-  else
-    Tangential<T, false>(law, normal, a, f_n, eta, v_rel, spin, history, f_t, out.moment, out.history);
-  for (int c = 0; c < 3; ++c) out.force[c] += f_t[c];
-}
-
-template <typename T>
-inline T HertzEnergy(const Law<T>& law, T overlap, T r_eff) {
-  return (T(8) / T(15)) * law.e_eff * std::sqrt(r_eff) * overlap * overlap * std::sqrt(overlap);
-}
-
-// The call's arrays (null where absent). N particles: n grains, then M members.
-template <typename T>
-struct Scene {
-  const T *position, *velocity, *angular_velocity, *radius, *inverse_mass, *member_inverse_mass;
-  const int32_t *idx, *body_idx;   // (n, K) and (M, Kb), padded with n
-  const T *history, *wall_history, *body_history;
-  int64_t n, k, m, kb;
-  bool wall, energy;
-};
-
-template <typename T>
-struct Outputs {
-  T *force, *torque, *history, *wall_history, *body_history, *pair_energy, *wall_energy, *virial;
-};
-
-template <typename T>
-inline void Spin(const Scene<T>& s, int64_t i, T* out) {
-  for (int c = 0; c < 3; ++c) out[c] = s.radius[i] * s.angular_velocity[3 * i + c];
-}
+namespace jaxwave {
 
 // The grain pairs a block of rows evaluates: filled by the scan (slot,
 // displacement, radii), then the gathered inputs, the normal part and,
@@ -468,59 +307,6 @@ T Members(const Law<T>& law, const Scene<T>& s, const Outputs<T>& out) {
   return strain;
 }
 
-// What the threads of one InBlocks call share. It lives on the heap: a
-// helper the pool starts only after the call has returned finds no block
-// left and touches nothing else.
-template <typename T>
-struct Blocks {
-  std::atomic<int64_t> next{0}, active{0};
-  std::mutex mutex;
-  std::condition_variable idle;
-  T largest = 0;
-};
-
-// Runs work(begin, end) on blocks of rows, over the pool's threads and the
-// calling thread; returns the largest of the values the blocks return. The
-// caller takes blocks itself and then waits only for helpers that are
-// working on one, never for a task still queued: other custom calls (one
-// per device of a sharded run) may hold every thread of the pool.
-template <typename T, typename Work>
-T InBlocks(ffi::ThreadPool& pool, int64_t rows, Work work) {
-  constexpr int64_t kBlock = 64;
-  int64_t blocks = (rows + kBlock - 1) / kBlock;
-  int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads(), 1), blocks) - 1;
-  auto shared = std::make_shared<Blocks<T>>();
-  auto take = [shared, blocks, rows, &work] {
-    T value = 0;
-    for (int64_t b = shared->next++; b < blocks; b = shared->next++)
-      value = std::max(value, work(b * kBlock, std::min(rows, (b + 1) * kBlock)));
-    return value;
-  };
-  for (int64_t t = 0; t < helpers; ++t) {
-    pool.Schedule([shared, blocks, take] {
-      ++shared->active;   // before looking for a block: the caller waits while it is counted
-      T value = shared->next < blocks ? take() : T(0);
-      std::lock_guard<std::mutex> lock(shared->mutex);
-      shared->largest = std::max(shared->largest, value);
-      if (--shared->active == 0) shared->idle.notify_all();
-    });
-  }
-  T value = take();
-  std::unique_lock<std::mutex> lock(shared->mutex);
-  shared->idle.wait(lock, [&] { return shared->active == 0; });
-  return std::max(shared->largest, value);
-}
-
-template <typename T>
-const T* In(const ffi::AnyBuffer& b) {
-  return b.element_count() ? reinterpret_cast<const T*>(b.untyped_data()) : nullptr;
-}
-
-template <typename T>
-T* Out(ffi::Result<ffi::AnyBuffer>& b) {
-  return b->element_count() ? reinterpret_cast<T*>(b->untyped_data()) : nullptr;
-}
-
 struct Buffers {
   ffi::AnyBuffer params, position, velocity, angular_velocity, radius, inverse_mass, member_inverse_mass;
   ffi::BufferR2<ffi::S32> idx, body_idx;
@@ -582,9 +368,9 @@ ffi::Error Contacts(ffi::ThreadPool pool, int64_t damping, int64_t frictional, i
   return ffi::Error::InvalidArgument("contacts: positions must be f32 or f64");
 }
 
-}  // namespace
+}  // namespace jaxwave
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContacts, Contacts,
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContacts, jaxwave::Contacts,
                               ffi::Ffi::Bind()
                                   .Ctx<ffi::ThreadPool>()
                                   .Attr<int64_t>("damping")
@@ -613,3 +399,23 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContacts, Contacts,
                                   .Ret<ffi::AnyBuffer>()   // virial (N,) or (0,)
                                   .Ret<ffi::AnyBuffer>()   // wall force ()
                                   .Ret<ffi::AnyBuffer>()); // largest strain () or (0,)
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContactsTangent, jaxwave::ContactsTangent,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .Attr<int64_t>("damping")
+                                  .Attr<int64_t>("frictional")
+                                  .Attr<int64_t>("wall")
+                                  .Attr<int64_t>("energy")
+                                  .RemainingArgs()
+                                  .RemainingRets());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContactsAdjoint, jaxwave::ContactsAdjoint,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .Attr<int64_t>("damping")
+                                  .Attr<int64_t>("frictional")
+                                  .Attr<int64_t>("wall")
+                                  .Attr<int64_t>("energy")
+                                  .RemainingArgs()
+                                  .RemainingRets());
