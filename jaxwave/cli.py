@@ -195,7 +195,7 @@ def _cluster(args):
         yield None
         return
     try:
-        from .cluster import connect, distributed_module
+        from .cluster import SchedulerLost, connect, distributed_module
         distributed_module()
     except ModuleNotFoundError as error:
         raise RuntimeError(str(error)) from None
@@ -203,7 +203,10 @@ def _cluster(args):
         info = client.scheduler_info()
         print(f"running on the {len(info['workers'])} worker(s) of the Dask scheduler {info['address']}",
               file=sys.stderr)
-        yield client
+        try:
+            yield client
+        except SchedulerLost as lost:
+            raise RuntimeError(f"lost the Dask scheduler {lost.address} mid-run: {interrupted_line(args)}") from None
 
 
 def _cluster_options(parser):

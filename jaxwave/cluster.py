@@ -7,7 +7,9 @@ packing travels once, as a task of its own that every pulse task on it
 depends on, so a worker lost mid-task (killed, out of memory, node gone)
 costs only its running task: the scheduler reruns it, and the packing's
 task if it held the only copy, on another worker. A task that raises stops
-the sweep with its error, the pulse named, before its rows are written.
+the sweep with its error, the pulse named, before its rows are written. A
+scheduler lost mid-sweep stops it with a :class:`SchedulerLost`: the rows
+written so far stay in the table.
 
 Workers import :mod:`jaxwave` when they unpack their first task (this
 module's functions), which turns on its persistent compilation cache
@@ -19,9 +21,12 @@ here, and only when a cluster is used.
 from __future__ import annotations
 
 import contextlib
+import logging
+import socket
 from collections import Counter
 
 NEEDS_DASK = "running on a Dask cluster needs distributed, the dask extra: pip install 'jaxwave[dask]'"
+SCHEDULER_PORT = 8786      # a Dask scheduler's default port
 
 
 def distributed_module():
@@ -43,18 +48,55 @@ def check_client(client):
 @contextlib.contextmanager
 def connect(scheduler: str | None = None, workers: int | None = None):
     """A ``distributed.Client`` of the scheduler at ``scheduler``
-    (``tcp://HOST:PORT``), or of a ``LocalCluster`` of ``workers`` worker
-    processes with one thread each; closed (the cluster too) on exit."""
+    (``tcp://HOST:PORT``; a port that refuses the connection fails at once,
+    :func:`check_listening`), or of a ``LocalCluster`` of ``workers`` worker
+    processes with one thread each; closed (the cluster too) on exit. A
+    client whose scheduler was lost closes without distributed's logged
+    tracebacks of its reconnection (:class:`SchedulerLost` says it)."""
     distributed = distributed_module()
     if (scheduler is None) == (workers is None):
         raise ValueError("give one of scheduler (an address, tcp://HOST:PORT) and workers (a count >= 1)")
     if scheduler is not None:
-        with distributed.Client(scheduler) as client:
+        check_listening(scheduler)
+        client = distributed.Client(scheduler)
+        try:
             yield client
+        finally:
+            if client.status != "running":    # the scheduler was lost: its reconnect's tracebacks say no more
+                logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
+            client.close()
         return
     with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True) as cluster, \
             distributed.Client(cluster) as client:
         yield client
+
+
+def check_listening(scheduler: str):
+    """Refuse at once (``ConnectionRefusedError``) a ``tcp://HOST:PORT``
+    scheduler address whose port refuses connections (a client would retry
+    it until its timeout, 30 s); other addresses are left to the client."""
+    from distributed.comm import parse_address, parse_host_port
+    protocol, location = parse_address(scheduler)
+    if protocol != "tcp":
+        return
+    host, port = parse_host_port(location, SCHEDULER_PORT)
+    try:
+        socket.create_connection((host, port), timeout=5).close()
+    except ConnectionRefusedError:
+        raise ConnectionRefusedError(f"no Dask scheduler at {scheduler}: port {port} of {host} refused the "
+                                     "connection (start one with `dask scheduler`, or check the address)") from None
+    except OSError:     # unreachable or slow: the client's own timeout decides
+        return
+
+
+class SchedulerLost(RuntimeError):
+    """The client lost its scheduler mid-sweep; ``address``: the scheduler's;
+    ``finished``: the pulses whose rows were written before."""
+
+    def __init__(self, address: str, finished: int):
+        super().__init__(f"lost the Dask scheduler {address} mid-sweep, after {finished} pulse(s) finished: their "
+                         "rows are in the table (if any); run the sweep again to resume")
+        self.address, self.finished = address, finished
 
 
 def worker_backends(client) -> set[str]:
@@ -106,6 +148,7 @@ def run_units(client, units, run, record, bar) -> Counter:
     share. The first task to fail cancels the rest and raises its error,
     the pulse named. Returns the pulses each worker ran."""
     distributed = distributed_module()
+    address = client.scheduler.address
     packings, tasks = {}, {}
     for unit, column in units:
         if (unit.name, unit.member) not in packings:
@@ -117,6 +160,8 @@ def run_units(client, units, run, record, bar) -> Counter:
         for task in distributed.as_completed(list(tasks)):
             unit = tasks[task]
             if task.status != "finished":
+                if client.status != "running":
+                    raise SchedulerLost(address, sum(shares.values()))
                 raise _failure(task.exception(), unit)
             rows, worker = task.result()
             record(unit, rows)
@@ -125,13 +170,17 @@ def run_units(client, units, run, record, bar) -> Counter:
                                 refresh=False)
             bar.update(len(unit.amplitudes))
     finally:
-        client.cancel(list(tasks) + list(packings.values()))
+        if client.status == "running":
+            client.cancel(list(tasks) + list(packings.values()))
     return shares
 
 
 def _failure(error, unit) -> Exception:
-    """The error a failed task's ``error`` raises on the client, naming ``unit``'s pulses."""
+    """The error a failed task's ``error`` (None: it was cancelled) raises on
+    the client, naming ``unit``'s pulses."""
     if isinstance(error, PulseFailed):
         return error.raised()
+    if error is None:
+        return RuntimeError(f"{unit.label()}: its task was cancelled on the cluster")
     return RuntimeError(f"{unit.label()}: {type(error).__name__}: {error}")
 

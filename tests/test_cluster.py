@@ -3,11 +3,14 @@ processes, one thread each): the same rows as in-process, bit for bit; a
 worker killed mid-sweep, its pulse rerun; a killed client resumed; a
 failing pulse stopping the sweep with the pulse named. Starting the workers
 and their first pulse takes tens of seconds, so these are slow tests; the
-default suite checks the arguments and the missing-extra error."""
+default suite checks the arguments, the missing-extra error, a refused
+scheduler address and a scheduler process killed while a sweep waits on it."""
 
 import dataclasses
+import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -23,6 +26,8 @@ from jaxwave.cli import main
 from jaxwave.compile_cache import cache_directory
 from jaxwave.io import save_column
 from jaxwave.sweep import RESULTS, SETTINGS, read_table, setting_text
+
+from conftest import unmeasured_column
 
 distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
 
@@ -233,3 +238,124 @@ def test_scheduler_and_workers_exclude_each_other(capsys):
     with pytest.raises(SystemExit):
         main(["sweep", "--scheduler", "tcp://127.0.0.1:8786", "--workers", "2"])
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_a_refused_scheduler_address_fails_at_once_in_one_line(tmp_path, capsys, no_runs):
+    with socket.socket() as closed:                   # a localhost port that nothing listens on
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+    start = time.perf_counter()
+    with pytest.raises(SystemExit) as stop:
+        main(["sweep", "--columns", "seed-1000Pa", "--amplitudes", "1e-4", "--kinds", "P", "--out", str(tmp_path),
+              "--scheduler", f"tcp://127.0.0.1:{port}"])
+    assert time.perf_counter() - start < 10                # a client would retry for its 30 s timeout
+    err = capsys.readouterr().err.strip()
+    assert stop.value.code == 2 and len(err.splitlines()) == 1
+    assert err == (f"jaxwave sweep: error: no Dask scheduler at tcp://127.0.0.1:{port}: port {port} of 127.0.0.1 "
+                   "refused the connection (start one with `dask scheduler`, or check the address)")
+
+
+FAKE_PULSES = """
+import time
+import jaxwave.sweep
+from conftest import FakePulse
+
+
+def slow_fakes(column, kind, amplitudes, **options):
+    time.sleep(0.3)
+    return [FakePulse(kind, a) for a in amplitudes]
+
+
+jaxwave.sweep.pulses = slow_fakes
+"""
+
+
+def start_scheduler(folder):
+    """(a real Dask scheduler process on localhost, its address)."""
+    info = folder / "scheduler.json"
+    process = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not (info.exists() and info.stat().st_size) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return process, json.loads(info.read_text())["address"]
+
+
+def lost_scheduler_line(address, table) -> str:
+    return (f"jaxwave sweep: error: lost the Dask scheduler {address} mid-run: the pulses finished so far are kept in "
+            f"{table}; run the same command again to resume")
+
+
+def test_a_scheduler_killed_while_a_sweep_waits_on_it_is_one_line(tmp_path, capfd, monkeypatch):
+    """A resumed sweep's two missing pulses wait on a real scheduler with no
+    workers; the scheduler is SIGKILLed once it holds their tasks."""
+    import importlib
+    from conftest import FakePulse
+    column, out = save_column(unmeasured_column(), tmp_path / "c.npz"), tmp_path / "out"
+    sweep = ["sweep", "--columns", str(column), "--kinds", "P", "--duration", "8e-3", "--out", str(out)]
+    with monkeypatch.context() as fake:                      # two rows finished in-process
+        fake.setattr(importlib.import_module("jaxwave.sweep"), "pulses",
+                     lambda column, kind, amplitudes, **options: [FakePulse(kind, a) for a in amplitudes])
+        main(sweep + ["--amplitudes", "1e-5,2e-5"])
+    scheduler, address = start_scheduler(tmp_path)
+
+    def kill_once_it_holds_tasks():
+        with distributed.Client(address, set_as_default=False) as monitor:
+            deadline = time.monotonic() + 60
+            while not monitor.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.01)
+        scheduler.send_signal(signal.SIGKILL)
+    killer = threading.Thread(target=kill_once_it_holds_tasks, daemon=True)
+    killer.start()
+    try:
+        with pytest.raises(SystemExit) as stop:
+            main(sweep + ["--amplitudes", "1e-5,2e-5,3e-5,4e-5", "--scheduler", address])
+    finally:
+        killer.join()
+        scheduler.wait()
+    err = capfd.readouterr().err
+    assert stop.value.code == 1 and "Traceback" not in err and "NoneType" not in err
+    assert err.strip().splitlines()[-1] == lost_scheduler_line(address, out / "sweep.csv")
+    assert sorted(r["amplitude"] for r in read_table(out / "sweep.csv")) == [1e-5, 2e-5]
+
+
+@pytest.mark.slow
+def test_a_killed_scheduler_stops_the_sweep_in_one_line_and_the_table_keeps_the_finished_rows(tmp_path, capfd):
+    """A real scheduler process and worker process (its pulses fakes of 0.3 s
+    each): the scheduler SIGKILLed once two rows are written."""
+    preload = tmp_path / "fake_pulses.py"
+    preload.write_text(FAKE_PULSES)
+    scheduler, address = start_scheduler(tmp_path)
+    log = (tmp_path / "worker.log").open("w")
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                               "--no-nanny", "--no-dashboard", "--preload", str(preload)],
+                              env=dict(os.environ, PYTHONPATH=os.path.dirname(os.path.abspath(__file__))),
+                              stdout=log, stderr=log)
+    column, table = save_column(unmeasured_column(), tmp_path / "c.npz"), tmp_path / "out" / "sweep.csv"
+    amplitudes = [1e-5, 2e-5, 3e-5, 4e-5, 5e-5, 6e-5, 7e-5, 8e-5]
+
+    def kill_after_two_rows():          # (or after a minute: the sweep then fails the test, not hangs it)
+        deadline = time.monotonic() + 60
+        while rows_in(table) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        scheduler.send_signal(signal.SIGKILL)
+    killer = threading.Thread(target=kill_after_two_rows, daemon=True)
+    killer.start()
+    try:
+        with pytest.raises(SystemExit) as stop:
+            main(["sweep", "--columns", str(column), "--amplitudes", ",".join(map(str, amplitudes)), "--kinds", "P",
+                  "--duration", "8e-3", "--out", str(tmp_path / "out"), "--scheduler", address])
+    finally:
+        killer.join()
+        worker.kill()
+        worker.wait()
+        scheduler.wait()
+        log.close()
+    err = capfd.readouterr().err
+    assert rows_in(table) >= 2, (tmp_path / "worker.log").read_text()
+    assert stop.value.code == 1 and "Traceback" not in err and "NoneType" not in err
+    assert err.strip().splitlines()[-1] == lost_scheduler_line(address, table)
+    kept = read_table(table)
+    assert 2 <= len(kept) < len(amplitudes) and {r["amplitude"] for r in kept} < set(amplitudes)
