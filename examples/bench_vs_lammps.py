@@ -17,7 +17,7 @@ Then, in jaxwave only:
   of the same function: ``jax.grad`` with respect to the whole material
   (reverse mode), and with respect to ln E, the parameter the inversion
   example fits, in reverse mode and in forward mode
-  (``jaxwave.differentiable.forward_gradient``, what ``invert_material`` uses).
+  (``jaxwave.slopes.forward_gradient``, what ``invert_material`` uses).
 
     python examples/bench_vs_lammps.py [--quick] [--column seed-1000Pa] [--duration 4e-3] [--repeat 2]
 
@@ -41,7 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxwave as jw
-from jaxwave.differentiable import forward_gradient, wave_speed_fn
+from jaxwave.differentiable import wave_speed_fn
+from jaxwave.slopes import forward_gradient
 from jaxwave.engine import native
 from jaxwave.pulse import pulses
 from jaxwave.wavespeed import arrival_times, speed_fit

@@ -12,7 +12,7 @@ did not reach; one per observable, r = (o - o*) / |o*|,
 minimised with optax (L-BFGS by default) over unconstrained coordinates:
 ln theta for positive parameters, a logistic map onto the valid interval
 for Poisson's ratio and a restitution coefficient. The loss's gradient is
-taken in forward mode (:func:`jaxwave.differentiable.forward_gradient`: one
+taken in forward mode (:func:`jaxwave.slopes.forward_gradient`: one
 tangent per fitted parameter), cheaper than reverse mode for the one or two
 parameters an inversion fits. Conditions on one column
 and of one kind run as one ``vmap``-batched program over their amplitudes,
@@ -49,7 +49,8 @@ import numpy as np
 import optax
 
 from jaxwave.column import Column
-from jaxwave.differentiable import differentiable_pulse, fixed_bins_of, forward_gradient
+from jaxwave.differentiable import differentiable_pulse, fixed_bins_of
+from jaxwave.slopes import check_method, forward_gradient, jacobian
 from jaxwave.engine.runs import BATCH, STEPS_PER_COLLISION, check_timestep, shard_batch
 from jaxwave.ensemble import satterthwaite_dof
 from jaxwave.material import Material, effective_modulus
@@ -566,19 +567,11 @@ def _parameter_dofs(jac, parts, precision) -> np.ndarray:
 
 
 def _jacobian(residuals, z, slopes: str | float):
-    """(J (n, p), residuals (n,), variance parts (n, 4)) at ``z``: J by forward
-    mode (``slopes="forward"``), or by central differences of forward runs
-    with that step in every unconstrained coordinate (a float)."""
-    if slopes == "forward":
-        jac, (r, parts) = jax.jit(jax.jacfwd(residuals, has_aux=True))(z)
-        return np.asarray(jac), np.asarray(r), np.asarray(parts)
-    at = jax.jit(residuals)
-    r, parts = (np.asarray(x) for x in at(z)[1])
-    columns = []
-    for k in range(len(z)):
-        step = jnp.zeros_like(z).at[k].set(slopes)
-        columns.append((np.asarray(at(z + step)[0]) - np.asarray(at(z - step)[0])) / (2 * slopes))
-    return np.stack(columns, axis=1), r, parts
+    """(J (n, p), residuals (n,), variance parts (n, 4)) at ``z``, by
+    :func:`jaxwave.slopes.jacobian` (``slopes``: its method; the residuals
+    compiled once for central differences)."""
+    jac, (_, (r, parts)) = jacobian(jax.jit(residuals), z, slopes)
+    return np.asarray(jac), np.asarray(r), np.asarray(parts)
 
 
 def _uncertainty(residuals, z, names, initial, noise, weighted: bool, slopes: str | float = "forward"):
@@ -649,9 +642,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     as :func:`jaxwave.pulse` refuses it) stops the fit with a ``ValueError``
     naming the bound on each fitted parameter.
     """
-    if not (slopes == "forward" or (isinstance(slopes, (int, float)) and not isinstance(slopes, bool)
-                                    and 0 < slopes < 1)):
-        raise ValueError(f'slopes must be "forward" or a central-difference step in (0, 1), got {slopes!r}')
+    check_method(slopes)
     if not (isinstance(steps, int) and steps >= 0):
         raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
     names, targets, initial = _checked(column, targets, params, initial, noise)
@@ -660,7 +651,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     bounds = _timestep_bounds(conditions, initial)
     residuals = _residual_fn(conditions, names, initial, bins, top)
 
-    @forward_gradient    # one jvp per parameter, cheaper than the reverse sweep for one or two
+    @forward_gradient    # one forward pass carrying a tangent per parameter, cheaper than the reverse sweep
     def loss(z):
         return jnp.mean(residuals(z)[0] ** 2)
 

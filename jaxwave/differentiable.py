@@ -10,11 +10,9 @@ interpolated between records), their rises, or the leading lobes of the
 bins' mean velocity along the drive (``arrival="momentum"``); which bins
 count is decided without gradient, as in the forward measurement.
 
-For a few parameters, forward mode is the cheaper derivative:
-:func:`forward_gradient` wraps a function of a short parameter vector so
-that ``jax.grad`` of it runs one ``jax.jvp`` per parameter (with no stored
-trajectory) instead of the reverse sweep;
-:func:`inverse.invert_material` uses it.
+For a few parameters, forward mode is the cheaper derivative
+(:mod:`jaxwave.slopes`: one pass carrying a tangent per parameter, with no
+stored trajectory); :func:`inverse.invert_material` takes it.
 
 Memory stays bounded in reverse mode: each chunk is a ``jax.checkpoint`` and
 each record inside it another, so the backward pass keeps one state per
@@ -274,25 +272,3 @@ def arrival_times_fn(column, kind: str | None = None, amplitude: float | None = 
 
     f.program = program
     return f
-
-
-def forward_gradient(f):
-    """``f(z) -> ()``, for z a short vector (n,), with its gradient computed
-    in forward mode: ``jax.grad`` of the result runs one ``jax.jvp`` per
-    basis tangent (n passes, one after another) and stores nothing along the
-    run (its cost against reverse mode: docs/performance.md). The result is
-    differentiable in reverse mode only (a ``jax.custom_vjp``)."""
-
-    @jax.custom_vjp
-    def wrapped(z):
-        return f(z)
-
-    def forward(z):
-        passes = [jax.jvp(f, (z,), (tangent,)) for tangent in jnp.eye(z.shape[0], dtype=z.dtype)]
-        return passes[0][0], jnp.stack([slope for _, slope in passes])
-
-    def backward(slopes, cotangent):
-        return (cotangent * slopes,)
-
-    wrapped.defvjp(forward, backward)
-    return wrapped

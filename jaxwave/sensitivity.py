@@ -3,8 +3,8 @@
 For one pulse on one column, :func:`sensitivity` gives each observable of
 ``OBSERVABLES`` and its derivatives d obs / d ln mu and d obs / d ln E at
 the material, by forward mode through the traced run
-(:mod:`jaxwave.differentiable`): one ``jax.jvp`` per parameter, nothing
-stored along the run. :func:`central_differences` gives the same slopes
+(:mod:`jaxwave.differentiable`, :func:`jaxwave.slopes.jacobian`): one pass
+carrying both tangents, nothing stored along the run. :func:`central_differences` gives the same slopes
 from forward runs on either side, the trend's slope where forward mode's
 point derivative is not. Over an ensemble, :func:`spread` gives each
 observable's packing-to-packing standard deviation (forward runs), and
@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .material import Material
+from .slopes import jacobian
 from .pulse import TOP_BINS, WINDOW
 from .wavespeed import bin_centres, speed_fit
 
@@ -119,10 +120,13 @@ def sensitivity(column, kind: str, amplitude: float, *, material: Material, top:
         values = observables_of(bins, program.arrivals_of(bins, m), height, top)
         return jnp.where(failed, jnp.nan, values)
 
-    along = jax.jit(lambda z, tangent: jax.jvp(observe, (z,), (tangent,)))
-    z = jnp.log(jnp.asarray([float(material.friction), float(material.youngs_modulus)]))
-    (values, d_mu), (_, d_e) = (along(z, tangent) for tangent in jnp.eye(2, dtype=z.dtype))
-    return {name: (float(v), float(a), float(b)) for name, v, a, b in zip(OBSERVABLES, values, d_mu, d_e)}
+    jac, values = jacobian(observe, _log_mu_e(material))
+    return {name: (float(v), float(a), float(b)) for name, v, (a, b) in zip(OBSERVABLES, values, np.asarray(jac))}
+
+
+def _log_mu_e(material: Material):
+    """(2,) ln mu, ln E: the coordinates of the slopes."""
+    return jnp.log(jnp.asarray([float(material.friction), float(material.youngs_modulus)]))
 
 
 def _observed(column, kind: str, amplitude: float, material: Material, top: float, method: str,
@@ -155,16 +159,12 @@ def central_differences(column, kind: str, amplitude: float, *, material: Materi
         raise ValueError(f"step must be in (0, 1) (in ln mu and ln E), got {step}")
     _check_frictional(material)
 
-    def slope(field):
-        up, down = (dataclasses.replace(material, **{field: getattr(material, field) * math.exp(sign * step)})
-                    for sign in (1, -1))
-        high = _observed(column, kind, amplitude, up, top, method, **pulse_options)
-        low = _observed(column, kind, amplitude, down, top, method, **pulse_options)
-        with np.errstate(invalid="ignore"):             # inf - inf (v_y / v_x where no grain moves sideways)
-            return (high - low) / (2 * step)
+    def observed(z):
+        m = dataclasses.replace(material, friction=math.exp(z[0]), youngs_modulus=math.exp(z[1]))
+        return _observed(column, kind, amplitude, m, top, method, **pulse_options)
 
-    d_mu, d_e = slope("friction"), slope("youngs_modulus")
-    return {name: (float(a), float(b)) for name, a, b in zip(OBSERVABLES, d_mu, d_e)}
+    jac, _ = jacobian(observed, _log_mu_e(material), step, value=False)
+    return {name: (float(a), float(b)) for name, (a, b) in zip(OBSERVABLES, jac)}
 
 
 def packings_needed(slope: float, sd: float, tolerance: float = 0.2, z: float = Z95) -> float:

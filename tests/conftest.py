@@ -38,7 +38,7 @@ def assert_e_over_rho_scaling_and_difference(f, material, h=1e-5, rel=1e-4):
     import jax
     import jax.numpy as jnp
 
-    from jaxwave.differentiable import forward_gradient
+    from jaxwave.slopes import forward_gradient
 
     def of_logs(z):
         return f(dataclasses.replace(material, youngs_modulus=jnp.exp(z[0]), density=jnp.exp(z[1])))

@@ -10,7 +10,8 @@ import pytest
 
 import jaxwave as jw
 from jaxwave.column import chain_column
-from jaxwave.differentiable import arrival_times_fn, differentiable_pulse, forward_gradient, wave_speed_fn
+from jaxwave.differentiable import arrival_times_fn, differentiable_pulse, wave_speed_fn
+from jaxwave.slopes import forward_gradient
 from jaxwave.engine.build import allocate_neighbors
 from jaxwave.wavespeed import rise_times
 from conftest import assert_e_over_rho_scaling_and_difference
