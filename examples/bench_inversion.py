@@ -1,0 +1,89 @@
+"""Friction alone, E known, read back from one pulse's rotational share: by
+the gradient path and by a scan of forward runs, timed side by side.
+
+seed-1000Pa, a damped (viscoelastic, c = 3e6 1/(m s)) Mindlin 1 mm P pulse
+of ``--duration`` (4 ms), f64. The target is the rotational share of the
+bed's kinetic energy of a forward run at ``--truth`` (mu = 0.35). Then:
+
+- ``invert_material`` fits mu alone from ``--start`` (0.5), E known, its
+  loss's gradient by forward mode (the compiled kernel's tangent call);
+- a scan runs ``jw.pulse`` at ``--grid`` mu values and reads mu back by
+  interpolating the share between the two grid points that bracket the
+  target (linear in ln mu).
+
+Each prints its mu, its error against the truth and its wall time, compile
+included (each path compiles once).
+
+    python examples/bench_inversion.py [--duration 4e-3] [--truth 0.35] [--grid 0.3,0.4,0.5,0.6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+import jaxwave as jw
+from inverse import invert_material
+from jaxwave.sensitivity import OBSERVABLES, observables_of
+
+DAMPING = 3e6
+SHARE = OBSERVABLES.index("rotational_share")
+
+
+def share_of(column, material, duration: float) -> float:
+    """The rotational share of one forward run (the soft arrivals)."""
+    res = jw.pulse(column, "P", 1e-3, duration=duration, material=material, progress=False)
+    return float(np.asarray(observables_of(res.bins, res.arrival_times("soft"), res.bed_height))[SHARE])
+
+
+def scan(column, material, grid, target: float, duration: float) -> float:
+    """mu read back from forward runs at ``grid``: the share interpolated in ln mu."""
+    shares = [share_of(column, dataclasses.replace(material, friction=mu), duration) for mu in grid]
+    logs = np.log(grid)
+    for k in range(len(grid) - 1):
+        low, high = sorted((shares[k], shares[k + 1]))
+        if low <= target <= high:
+            t = (target - shares[k]) / (shares[k + 1] - shares[k])
+            return float(np.exp(logs[k] + t * (logs[k + 1] - logs[k])))
+    raise ValueError(f"the target share {target} lies outside the grid's shares {shares}")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--column", default="seed-1000Pa")
+    parser.add_argument("--duration", type=float, default=4e-3, help="s")
+    parser.add_argument("--truth", type=float, default=0.35)
+    parser.add_argument("--start", type=float, default=0.5)
+    parser.add_argument("--grid", default="0.3,0.4,0.5,0.6")
+    parser.add_argument("--steps", type=int, default=8)
+    args = parser.parse_args()
+    column = jw.load_column(args.column)
+    m = column.material
+    material = jw.Material(m.youngs_modulus, m.poisson_ratio, m.density, friction=args.start,
+                           damping="viscoelastic", damping_coefficient=DAMPING)
+    target = share_of(column, dataclasses.replace(material, friction=args.truth), args.duration)
+    print(f"{args.column}, {args.duration * 1e3:g} ms damped Mindlin 1 mm P pulse; target: the rotational share "
+          f"{target:.6f} at mu = {args.truth}\n")
+    print("| path | mu | error | wall s |")
+    print("|---|---|---|---|")
+    start = time.perf_counter()
+    result = invert_material(column, [dict(column=column, kind="P", amplitude=1e-3,
+                                           observables={"rotational_share": target})],
+                             params=("friction",), initial=material, steps=args.steps, progress=False,
+                             duration=args.duration)
+    seconds = time.perf_counter() - start
+    mu = float(result.material.friction)
+    print(f"| invert_material, forward mode, {result.evaluations} evaluations | {mu:.5f} | "
+          f"{abs(mu - args.truth):.1e} | {seconds:.1f} |", flush=True)
+    grid = [float(x) for x in args.grid.split(",")]
+    start = time.perf_counter()
+    mu = scan(column, material, grid, target, args.duration)
+    print(f"| scan of {len(grid)} forward runs | {mu:.5f} | {abs(mu - args.truth):.1e} | "
+          f"{time.perf_counter() - start:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
