@@ -4,33 +4,67 @@ float64 is enabled on import (docs/design.md §3: at P_c = 0.1 Pa overlaps are ~
 ``precision="f32"`` is a per-run opt-in.
 """
 
+import contextlib
+import os
+import re
+import signal
+import sys
+import threading
 import warnings
 
-from .compile_cache import enable_compilation_cache, quiet_cached_loads
+_STARTING_INTERRUPTED = "\njaxwave: interrupted while starting, before the command did anything; run it again\n"
 
-quiet_cached_loads()   # before jax loads XLA: see jaxwave.compile_cache
 
-import jax  # noqa: E402
+@contextlib.contextmanager
+def _command_starting(command: bool):
+    """While the ``jaxwave`` command starts (``command``; else the package's
+    imports, where this program is the ``jaxwave`` script), Ctrl-C is held
+    to the end of the step (an import cut short can fail as something else),
+    then answered with one line and exit status 130, as
+    :func:`jaxwave.cli.main` answers it later. A program that imports
+    jaxwave, or a SIGINT that is ignored, is left alone."""
+    program = re.sub(r"(-script\.pyw|\.exe)?$", "", os.path.basename(sys.argv[0] if sys.argv else ""))
+    if (not (command or program == "jaxwave") or threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+        yield
+        return
+    held = []
+    previous = signal.signal(signal.SIGINT, lambda *_: held.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        sys.stderr.write(_STARTING_INTERRUPTED)
+        raise SystemExit(130)
 
-jax.config.update("jax_enable_x64", True)
-# jax-md's O(N^2) neighbour search scatters int64 ids into int32 (its code, harmless).
-warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
 
-enable_compilation_cache()
+with _command_starting(command=False):
+    from .compile_cache import enable_compilation_cache, quiet_cached_loads
 
-from .checks import CostWarning, ResolutionWarning  # noqa: E402
-from .column import Column  # noqa: E402
-from .engine.contact_law import hertz_energy, hertz_force  # noqa: E402
-from .material import (Material, effective_modulus, effective_radius,  # noqa: E402
-                       effective_shear_modulus, hertz_collision_time)
-from .prepare import PreparationInterrupted, prepare_column  # noqa: E402
-from .pulse import PulseResult, pulse  # noqa: E402
-from .pulse_spec import PulseSpec  # noqa: E402
-from .scene import Kinematic, Scene, Slab  # noqa: E402
-from .io import load_column, load_ensemble, shipped_columns  # noqa: E402
-from .sweep import sweep  # noqa: E402
-from .tables import StaleLockWarning, TableLocked, TornRowWarning  # noqa: E402
-from .engine.runs import RunResult, SimulationError, check_timestep, run, run_batch  # noqa: E402
+    quiet_cached_loads()   # before jax loads XLA: see jaxwave.compile_cache
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    # jax-md's O(N^2) neighbour search scatters int64 ids into int32 (its code, harmless).
+    warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
+
+    enable_compilation_cache()
+
+    from .checks import CostWarning, ResolutionWarning
+    from .column import Column
+    from .engine.contact_law import hertz_energy, hertz_force
+    from .material import (Material, effective_modulus, effective_radius, effective_shear_modulus,
+                           hertz_collision_time)
+    from .prepare import PreparationInterrupted, prepare_column
+    from .pulse import PulseResult, pulse
+    from .pulse_spec import PulseSpec
+    from .scene import Kinematic, Scene, Slab
+    from .io import load_column, load_ensemble, shipped_columns
+    from .sweep import sweep
+    from .tables import StaleLockWarning, TableLocked, TornRowWarning
+    from .engine.runs import RunResult, SimulationError, check_timestep, run, run_batch
 
 __all__ = [
     "Material", "hertz_collision_time", "effective_modulus", "effective_shear_modulus",

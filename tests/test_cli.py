@@ -2,6 +2,12 @@
 a pulse writes its summary as JSON and its plots."""
 
 import json
+import signal
+import subprocess
+import sys
+import sysconfig
+import time
+from pathlib import Path
 
 import pytest
 
@@ -112,6 +118,37 @@ def test_ctrl_c_prints_one_line_of_what_was_kept_and_exits_130(argv, patched, ke
     assert stop.value.code == 130 and "Traceback" not in err, err
     assert err.splitlines()[-1] == f"jaxwave {argv[0]}: interrupted: {kept.format(out=out)}"   # after the progress bar
     assert not list(tmp_path.rglob("*.lock"))                # the tables' locks are released
+
+
+# A child that takes SIGINT as from a shell (a test worker's ignored or blocked
+# SIGINT is inherited across exec), then runs the installed ``jaxwave`` script
+# as its console entry point does; ``import jaxwave`` first when asked to.
+EARLY_CTRL_C = """
+import runpy, signal, sys
+signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+signal.signal(signal.SIGINT, signal.default_int_handler)
+if sys.argv[1] == "imported":
+    import jaxwave
+print("started", flush=True)
+sys.argv = sys.argv[2:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+SCRIPT = Path(sysconfig.get_path("scripts")) / "jaxwave"
+
+
+@pytest.mark.skipif(not SCRIPT.is_file(), reason="the jaxwave script is not installed")
+@pytest.mark.parametrize("start, delay", [("bare", 0.05), ("imported", 0.2)])   # in the package's imports; in main
+def test_ctrl_c_while_the_command_starts_is_one_line_and_exits_130(tmp_path, start, delay):
+    out = tmp_path / "study"
+    child = subprocess.Popen([sys.executable, "-c", EARLY_CTRL_C, start, str(SCRIPT), "study", "--out", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "started"
+    time.sleep(delay)
+    child.send_signal(signal.SIGINT)
+    _, err = child.communicate(timeout=60)
+    assert child.returncode == 130 and "Traceback" not in err, err
+    assert err.strip() == "jaxwave: interrupted while starting, before the command did anything; run it again"
+    assert not out.exists()
 
 
 def test_study_prints_each_settings_verdicts(capsys, monkeypatch, tmp_path):
