@@ -67,15 +67,20 @@ struct DualScene {
     Vector(s.angular_velocity, t.angular_velocity, i, w);
     for (int c = 0; c < 3; ++c) out[c] = r * w[c];
   }
-  // x_i - x_j: the value through the minimum image, the tangent the difference's.
+  // x_i - x_j: the value through the minimum image (the values alone: the
+  // tangents are read only for pairs that touch, by Tangent).
   void Displacement(const Law<D>& law, int64_t i, int64_t j, D* dr) const {
     const T *xi = s.position + 3 * i, *xj = s.position + 3 * j;
     for (int c = 0; c < 3; ++c) {
       T d = xi[c] - xj[c];
       dr[c] = D(c == 1 ? d : MinimumImage(d, law.width.v, law.inverse_width.v));
-      if (t.position[0] != nullptr)
-        for (int k = 0; k < K; ++k) dr[c].d[k] = t.position[k][3 * i + c] - t.position[k][3 * j + c];
     }
+  }
+  // dr's tangent: the difference's.
+  void Tangent(int64_t i, int64_t j, D* dr) const {
+    if (t.position[0] == nullptr) return;
+    for (int c = 0; c < 3; ++c)
+      for (int k = 0; k < K; ++k) dr[c].d[k] = t.position[k][3 * i + c] - t.position[k][3 * j + c];
   }
 };
 
@@ -94,6 +99,7 @@ bool Touches(const Law<Dual<T, K>>& law, const DualScene<T, K>& ds, int64_t i, i
   ds.Displacement(law, i, j, p.dr);
   T reach = ds.s.radius[i] + ds.s.radius[j];
   if (!(p.dr[0].v * p.dr[0].v + p.dr[1].v * p.dr[1].v + p.dr[2].v * p.dr[2].v < reach * reach)) return false;
+  ds.Tangent(i, j, p.dr);
   p.r_i = ds.Radius(i);
   D r_j = ds.Radius(j);
   D dist = Sqrt(Dot(p.dr, p.dr));
