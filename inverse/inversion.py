@@ -510,7 +510,7 @@ def _check_timestep(bounds, material: Material, names, step: int):
             units = {"youngs_modulus": " Pa", "density": " kg/m^3"}
             reached = ", ".join(f"{n} = {float(getattr(material, n)):.4g}{units.get(n, '')}" for n in names)
             bound = "; ".join(limits[n] for n in names if n in limits)
-            raise ValueError(f"step {step} of the fit took {reached}, outside what dt = {dt:g} s resolves: "
+            raise ValueError(f"the fit's step {step} took {reached}, outside what dt = {dt:g} s resolves: "
                              f"E / (2 (1 - nu^2) rho) must stay <= {stiffest:.4g} m^2/s^2 ({bound}): {error}. "
                              "Reduce dt, or check the targets: they ask for a stiffer or lighter material") from None
 

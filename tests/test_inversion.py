@@ -44,6 +44,15 @@ def test_recovers_youngs_modulus_from_a_speed_and_arrival_times(column):
 
 
 @pytest.mark.slow
+def test_a_target_past_what_dt_resolves_stops_the_fit_naming_the_bound(column):
+    # 1e6 m/s asks for E far beyond what dt = 1 us resolves for these grains at a 0.1 mm P pulse
+    with pytest.raises(ValueError, match=r"the fit's step \d+ took youngs_modulus = \S+ Pa, outside what dt = "
+                                         r"1e-06 s resolves: .*\(youngs_modulus <= \S+ Pa\): dt must be <= t_c/10"):
+        invert_material(column, [dict(kind="P", amplitude=1e-4, wave_speed=1e6)], ("E",), bins=(9, 6), steps=30,
+                        progress=False, **OPTIONS)
+
+
+@pytest.mark.slow
 def test_ensemble_targets_carry_their_degrees_of_freedom_into_the_interval():
     # Fit on three chains (900, 1000, 1100 Pa: three speeds, 2 dof) against their
     # own mean speed at the truth, given a 1 % standard error from 4 packings (3

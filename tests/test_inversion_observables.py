@@ -139,7 +139,7 @@ def test_a_step_past_the_stiffness_dt_resolves_is_refused_naming_the_bound(close
         invert_material("chains", [Target("chains", "P", 1e-3, wave_speed=1e6)], initial=start, steps=30,
                         bins=(7, 2), progress=False)
     message = str(refused.value)
-    assert re.match(r"step \d+ of the fit took youngs_modulus = \S+ Pa, outside what dt = 1e-06 s resolves", message)
+    assert re.match(r"the fit's step \d+ took youngs_modulus = \S+ Pa, outside what dt = 1e-06 s resolves", message)
     assert "dt must be <= t_c/10" in message and "Reduce dt" in message          # jaxwave.pulse's own check
     bound = float(re.search(r"youngs_modulus <= (\S+) Pa", message).group(1))
     assert bound == pytest.approx(stiffest, rel=1e-3)
@@ -147,6 +147,18 @@ def test_a_step_past_the_stiffness_dt_resolves_is_refused_naming_the_bound(close
     check_timestep(scene, Material(0.999 * bound, 0.25, 3200.0), spec.dt, impact)
     with pytest.raises(ValueError, match="dt must be <= t_c/10"):
         check_timestep(scene, Material(1.001 * bound, 0.25, 3200.0), spec.dt, impact)
+
+
+def test_jaxwave_invert_prints_the_refused_step_in_one_line(closed_form, tmp_path, capsys):
+    from jaxwave.cli import main as cli
+    targets = tmp_path / "targets.csv"
+    targets.write_text("column,kind,amplitude,wave_speed\nseed-1000Pa,P,1e-3,1e6\n")
+    with pytest.raises(SystemExit) as stop:
+        cli(["invert", str(targets), "--bins", "7,2", "--json", str(tmp_path / "fit.json")])
+    err = capsys.readouterr().err.strip()
+    assert stop.value.code == 2 and len(err.splitlines()) == 1
+    assert err.startswith("jaxwave invert: error: the fit's step 1 took youngs_modulus = ")     # no "--steps"
+    assert "resolves: E / (2 (1 - nu^2) rho) must stay <= " in err and not (tmp_path / "fit.json").exists()
 
 
 def test_observables_with_and_without_errors_do_not_mix(closed_form):
