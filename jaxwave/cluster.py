@@ -146,7 +146,8 @@ def run_units(client, units, run, record, bar) -> Counter:
     (rows) on ``client``'s workers; ``record(unit, rows)`` on the client as
     each finishes, ``bar`` (tqdm) counting its pulses with each worker's
     share. The first task to fail cancels the rest and raises its error,
-    the pulse named. Returns the pulses each worker ran."""
+    the pulse named; a lost scheduler raises :class:`SchedulerLost`.
+    Returns the pulses each worker ran."""
     distributed = distributed_module()
     address = client.scheduler.address
     packings, tasks = {}, {}
