@@ -24,6 +24,7 @@
 #include "tangent.h"
 
 namespace jaxwave {
+namespace {
 
 // The cotangents of the call's outputs (null: zero).
 template <typename T>
@@ -573,4 +574,5 @@ ffi::Error ContactsAdjoint(ffi::ThreadPool pool, int64_t damping, int64_t fricti
   return ffi::Error::InvalidArgument("contacts adjoint: positions must be f32 or f64");
 }
 
+}  // namespace
 }  // namespace jaxwave

@@ -11,6 +11,7 @@
 #include "xla/ffi/api/ffi.h"
 
 namespace jaxwave {
+namespace {
 
 namespace ffi = xla::ffi;
 
@@ -68,4 +69,5 @@ T* Out(ffi::Result<ffi::AnyBuffer>& b) {
   return b->element_count() ? reinterpret_cast<T*>(b->untyped_data()) : nullptr;
 }
 
+}  // namespace
 }  // namespace jaxwave

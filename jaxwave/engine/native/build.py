@@ -57,7 +57,7 @@ import jax
 from ...compile_cache import cache_directory
 
 SOURCE = Path(__file__).with_name("contacts.cc")
-HEADERS = ("law.h", "dual.h", "scene.h", "blocks.h", "tangent.h", "adjoint.h")   # what SOURCE includes
+HEADERS = ("inline.h", "law.h", "dual.h", "scene.h", "blocks.h", "tangent.h", "adjoint.h")   # what SOURCE includes
 KERNELS = ("native", "xla")
 SYMBOL = "JaxwaveContacts"
 COMPILING = "jaxwave: compiling the contact kernel (once per machine) ..."

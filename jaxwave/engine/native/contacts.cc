@@ -25,6 +25,7 @@
 namespace ffi = xla::ffi;
 
 namespace jaxwave {
+namespace {
 
 // The grain pairs a block of rows evaluates: filled by the scan (slot,
 // displacement, radii), then the gathered inputs, the normal part and,
@@ -368,6 +369,7 @@ ffi::Error Contacts(ffi::ThreadPool pool, int64_t damping, int64_t frictional, i
   return ffi::Error::InvalidArgument("contacts: positions must be f32 or f64");
 }
 
+}  // namespace
 }  // namespace jaxwave
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContacts, jaxwave::Contacts,

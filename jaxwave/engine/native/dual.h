@@ -6,7 +6,10 @@
 
 #include <cmath>
 
+#include "inline.h"
+
 namespace jaxwave {
+namespace {   // internal linkage: inlined, never called through the PLT
 
 template <typename T, int K>
 struct Dual {
@@ -23,7 +26,7 @@ template <typename T, int K>
 using ScalarOf = typename Dual<T, K>::Scalar;   // a non-deduced scalar operand
 
 template <typename T, int K>
-inline Dual<T, K> operator+(const Dual<T, K>& a, const Dual<T, K>& b) {
+JAXWAVE_INLINE Dual<T, K> operator+(const Dual<T, K>& a, const Dual<T, K>& b) {
   Dual<T, K> r;
   r.v = a.v + b.v;
   for (int k = 0; k < K; ++k) r.d[k] = a.d[k] + b.d[k];
@@ -31,7 +34,7 @@ inline Dual<T, K> operator+(const Dual<T, K>& a, const Dual<T, K>& b) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> operator-(const Dual<T, K>& a, const Dual<T, K>& b) {
+JAXWAVE_INLINE Dual<T, K> operator-(const Dual<T, K>& a, const Dual<T, K>& b) {
   Dual<T, K> r;
   r.v = a.v - b.v;
   for (int k = 0; k < K; ++k) r.d[k] = a.d[k] - b.d[k];
@@ -39,7 +42,7 @@ inline Dual<T, K> operator-(const Dual<T, K>& a, const Dual<T, K>& b) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> operator-(const Dual<T, K>& a) {
+JAXWAVE_INLINE Dual<T, K> operator-(const Dual<T, K>& a) {
   Dual<T, K> r;
   r.v = -a.v;
   for (int k = 0; k < K; ++k) r.d[k] = -a.d[k];
@@ -47,7 +50,7 @@ inline Dual<T, K> operator-(const Dual<T, K>& a) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> operator*(const Dual<T, K>& a, const Dual<T, K>& b) {
+JAXWAVE_INLINE Dual<T, K> operator*(const Dual<T, K>& a, const Dual<T, K>& b) {
   Dual<T, K> r;
   r.v = a.v * b.v;
   for (int k = 0; k < K; ++k) r.d[k] = a.d[k] * b.v + a.v * b.d[k];
@@ -55,7 +58,7 @@ inline Dual<T, K> operator*(const Dual<T, K>& a, const Dual<T, K>& b) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> operator/(const Dual<T, K>& a, const Dual<T, K>& b) {
+JAXWAVE_INLINE Dual<T, K> operator/(const Dual<T, K>& a, const Dual<T, K>& b) {
   Dual<T, K> r;
   r.v = a.v / b.v;
   for (int k = 0; k < K; ++k) r.d[k] = (a.d[k] - r.v * b.d[k]) / b.v;
@@ -63,38 +66,38 @@ inline Dual<T, K> operator/(const Dual<T, K>& a, const Dual<T, K>& b) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> operator+(const Dual<T, K>& a, ScalarOf<T, K> b) { return a + Dual<T, K>(b); }
+JAXWAVE_INLINE Dual<T, K> operator+(const Dual<T, K>& a, ScalarOf<T, K> b) { return a + Dual<T, K>(b); }
 template <typename T, int K>
-inline Dual<T, K> operator+(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) + b; }
+JAXWAVE_INLINE Dual<T, K> operator+(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) + b; }
 template <typename T, int K>
-inline Dual<T, K> operator-(const Dual<T, K>& a, ScalarOf<T, K> b) { return a - Dual<T, K>(b); }
+JAXWAVE_INLINE Dual<T, K> operator-(const Dual<T, K>& a, ScalarOf<T, K> b) { return a - Dual<T, K>(b); }
 template <typename T, int K>
-inline Dual<T, K> operator-(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) - b; }
+JAXWAVE_INLINE Dual<T, K> operator-(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) - b; }
 template <typename T, int K>
-inline Dual<T, K> operator*(const Dual<T, K>& a, ScalarOf<T, K> b) { return a * Dual<T, K>(b); }
+JAXWAVE_INLINE Dual<T, K> operator*(const Dual<T, K>& a, ScalarOf<T, K> b) { return a * Dual<T, K>(b); }
 template <typename T, int K>
-inline Dual<T, K> operator*(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) * b; }
+JAXWAVE_INLINE Dual<T, K> operator*(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) * b; }
 template <typename T, int K>
-inline Dual<T, K> operator/(const Dual<T, K>& a, ScalarOf<T, K> b) { return a / Dual<T, K>(b); }
+JAXWAVE_INLINE Dual<T, K> operator/(const Dual<T, K>& a, ScalarOf<T, K> b) { return a / Dual<T, K>(b); }
 template <typename T, int K>
-inline Dual<T, K> operator/(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) / b; }
+JAXWAVE_INLINE Dual<T, K> operator/(ScalarOf<T, K> a, const Dual<T, K>& b) { return Dual<T, K>(a) / b; }
 
 template <typename T, int K>
-inline Dual<T, K>& operator+=(Dual<T, K>& a, const Dual<T, K>& b) { return a = a + b; }
+JAXWAVE_INLINE Dual<T, K>& operator+=(Dual<T, K>& a, const Dual<T, K>& b) { return a = a + b; }
 template <typename T, int K>
-inline Dual<T, K>& operator-=(Dual<T, K>& a, const Dual<T, K>& b) { return a = a - b; }
+JAXWAVE_INLINE Dual<T, K>& operator-=(Dual<T, K>& a, const Dual<T, K>& b) { return a = a - b; }
 template <typename T, int K>
-inline Dual<T, K>& operator*=(Dual<T, K>& a, const Dual<T, K>& b) { return a = a * b; }
+JAXWAVE_INLINE Dual<T, K>& operator*=(Dual<T, K>& a, const Dual<T, K>& b) { return a = a * b; }
 
 template <typename T, int K>
-inline bool operator>(const Dual<T, K>& a, const Dual<T, K>& b) { return a.v > b.v; }
+JAXWAVE_INLINE bool operator>(const Dual<T, K>& a, const Dual<T, K>& b) { return a.v > b.v; }
 template <typename T, int K>
-inline bool operator>(const Dual<T, K>& a, ScalarOf<T, K> b) { return a.v > b; }
+JAXWAVE_INLINE bool operator>(const Dual<T, K>& a, ScalarOf<T, K> b) { return a.v > b; }
 template <typename T, int K>
-inline bool operator<(const Dual<T, K>& a, ScalarOf<T, K> b) { return a.v < b; }
+JAXWAVE_INLINE bool operator<(const Dual<T, K>& a, ScalarOf<T, K> b) { return a.v < b; }
 
 template <typename T, int K>
-inline Dual<T, K> Sqrt(const Dual<T, K>& a) {
+JAXWAVE_INLINE Dual<T, K> Sqrt(const Dual<T, K>& a) {
   Dual<T, K> r;
   r.v = std::sqrt(a.v);
   T half_inverse = T(0.5) / r.v;
@@ -103,7 +106,7 @@ inline Dual<T, K> Sqrt(const Dual<T, K>& a) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> Log(const Dual<T, K>& a) {
+JAXWAVE_INLINE Dual<T, K> Log(const Dual<T, K>& a) {
   Dual<T, K> r;
   r.v = std::log(a.v);
   for (int k = 0; k < K; ++k) r.d[k] = a.d[k] / a.v;
@@ -111,7 +114,7 @@ inline Dual<T, K> Log(const Dual<T, K>& a) {
 }
 
 template <typename T, int K>
-inline Dual<T, K> Abs(const Dual<T, K>& a) {
+JAXWAVE_INLINE Dual<T, K> Abs(const Dual<T, K>& a) {
   T sign = a.v > 0 ? T(1) : (a.v < 0 ? T(-1) : T(0));
   Dual<T, K> r;
   r.v = std::abs(a.v);
@@ -119,4 +122,5 @@ inline Dual<T, K> Abs(const Dual<T, K>& a) {
   return r;
 }
 
+}  // namespace
 }  // namespace jaxwave

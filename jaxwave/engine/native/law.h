@@ -7,14 +7,17 @@
 #include <cstdint>
 #include <limits>
 
+#include "inline.h"
+
 namespace jaxwave {
+namespace {   // internal linkage: nothing called through the PLT
 
 template <typename T>
-inline T Sqrt(T x) { return std::sqrt(x); }
+JAXWAVE_INLINE T Sqrt(T x) { return std::sqrt(x); }
 template <typename T>
-inline T Abs(T x) { return std::abs(x); }
+JAXWAVE_INLINE T Abs(T x) { return std::abs(x); }
 template <typename T>
-inline T Log(T x) { return std::log(x); }
+JAXWAVE_INLINE T Log(T x) { return std::log(x); }
 
 enum Damping : int64_t { kUndamped = 0, kViscoelastic = 1, kTsuji = 2, kRestitution = 3 };
 
@@ -29,10 +32,10 @@ struct Law {
 };
 
 template <typename T>
-inline T Dot(const T* a, const T* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+JAXWAVE_INLINE T Dot(const T* a, const T* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
 template <typename T>
-inline void Cross(const T* a, const T* b, T* out) {
+JAXWAVE_INLINE void Cross(const T* a, const T* b, T* out) {
   out[0] = a[1] * b[2] - a[2] * b[1];
   out[1] = a[2] * b[0] - a[0] * b[2];
   out[2] = a[0] * b[1] - a[1] * b[0];
@@ -41,19 +44,19 @@ inline void Cross(const T* a, const T* b, T* out) {
 // q rounded to the nearest integer, halves to even (jnp.round), without a
 // branch or a library call: exact for |q| < 2^(digits - 2).
 template <typename T>
-inline T RoundHalfEven(T q) {
+JAXWAVE_INLINE T RoundHalfEven(T q) {
   constexpr T big = T(1.5) * T(int64_t{1} << (std::numeric_limits<T>::digits - 1));
   return (q + big) - big;   // IEEE arithmetic: not folded without -ffast-math
 }
 
 // space.minimum_image: d - L round(d / L) (width 0: not periodic).
 template <typename T>
-inline T MinimumImage(T d, T width, T inverse_width) {
+JAXWAVE_INLINE T MinimumImage(T d, T width, T inverse_width) {
   return width > 0 ? d - width * RoundHalfEven(d * inverse_width) : d;
 }
 
 template <typename T>
-T TsujiAlpha(T e) {
+JAXWAVE_INLINE T TsujiAlpha(T e) {
   const T c[7] = {T(1.2728), T(-4.2783), T(11.087), T(-22.348), T(27.467), T(-18.022), T(4.8218)};
   T power = 1, sum = 0;
   for (int k = 0; k < 7; ++k, power *= e) sum += c[k] * power;
@@ -71,7 +74,7 @@ T DampingFactor(int64_t damping, T c) {
 // eta_n (kg/s) of a touching contact (contact_law.normal_damping_coefficient)
 // for one damping model.
 template <typename T, int64_t kDamping>
-inline T DashpotOf(const Law<T>& law, T a, T m_eff) {
+JAXWAVE_INLINE T DashpotOf(const Law<T>& law, T a, T m_eff) {
   T k_n = (T(4) / T(3)) * law.e_eff * a;
   if constexpr (kDamping == kViscoelastic) return law.c * a * m_eff;
   if constexpr (kDamping == kTsuji) return law.damping_factor * Sqrt(m_eff * k_n);
@@ -80,7 +83,7 @@ inline T DashpotOf(const Law<T>& law, T a, T m_eff) {
 }
 
 template <typename T>
-inline T NormalDamping(const Law<T>& law, T a, T m_eff) {
+JAXWAVE_INLINE T NormalDamping(const Law<T>& law, T a, T m_eff) {
   if (law.damping == kViscoelastic) return DashpotOf<T, kViscoelastic>(law, a, m_eff);
   if (law.damping == kTsuji) return DashpotOf<T, kTsuji>(law, a, m_eff);
   return DashpotOf<T, kRestitution>(law, a, m_eff);
@@ -99,7 +102,7 @@ struct Result {
 // spin = R_i w_i + R_j w_j. Without branches (the sliding case is a
 // select), so that a loop of it vectorises; kDamped: a tangential dashpot.
 template <typename T, bool kDamped>
-inline void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
+JAXWAVE_INLINE void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
                        const T* history, T* f_t, T* moment, T* xi) {
   T rot[3], v_t[3], projected[3];
   Cross(spin, normal, rot);
@@ -131,7 +134,7 @@ inline void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T eta, co
 
 // contact_law.normal_force, then contact_law.mindlin_force with friction.
 template <typename T>
-inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
+JAXWAVE_INLINE void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
                      const T* spin, const T* history, Result<T>& out) {
   T a = Sqrt(r_eff * overlap);
   T f_n = (T(4) / T(3)) * law.e_eff * a * overlap;
@@ -152,8 +155,9 @@ inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m
 }
 
 template <typename T>
-inline T HertzEnergy(const Law<T>& law, T overlap, T r_eff) {
+JAXWAVE_INLINE T HertzEnergy(const Law<T>& law, T overlap, T r_eff) {
   return (T(8) / T(15)) * law.e_eff * Sqrt(r_eff) * overlap * overlap * Sqrt(overlap);
 }
 
+}  // namespace
 }  // namespace jaxwave

@@ -4,6 +4,7 @@
 #include <cstdint>
 
 namespace jaxwave {
+namespace {
 
 // The call's arrays (null where absent). N particles: n grains, then M members.
 template <typename T>
@@ -25,4 +26,5 @@ inline void Spin(const Scene<T>& s, int64_t i, T* out) {
   for (int c = 0; c < 3; ++c) out[c] = s.radius[i] * s.angular_velocity[3 * i + c];
 }
 
+}  // namespace
 }  // namespace jaxwave

@@ -16,6 +16,7 @@
 #include "scene.h"
 
 namespace jaxwave {
+namespace {
 
 // Lane k's pointer into each tangent array (null: a zero tangent), each
 // shaped as its primal array.
@@ -418,4 +419,5 @@ ffi::Error ContactsTangent(ffi::ThreadPool pool, int64_t damping, int64_t fricti
   return ffi::Error::Success();
 }
 
+}  // namespace
 }  // namespace jaxwave
