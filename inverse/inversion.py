@@ -9,12 +9,13 @@ r^2 over all residuals: one per speed target, r = ln v - ln v*; n_bins per
 arrival-time target, r = (t - t*) / mean(t*), zero in a bin that either run
 did not reach; one per observable, r = (o - o*) / |o*|,
 
-minimised with optax (L-BFGS by default) over unconstrained coordinates:
+minimised (:mod:`inverse.minimise`: Levenberg-Marquardt on the residuals by
+default, or any optax transformation) over unconstrained coordinates:
 ln theta for positive parameters, a logistic map onto the valid interval
-for Poisson's ratio and a restitution coefficient. The loss's gradient is
-taken in forward mode (:func:`jaxwave.slopes.forward_gradient`: one
-tangent per fitted parameter), cheaper than reverse mode for the one or two
-parameters an inversion fits. Conditions on one column
+for Poisson's ratio and a restitution coefficient. The derivatives are
+taken in forward mode (one pass carrying a tangent per fitted parameter),
+cheaper than reverse mode for the one or two parameters an inversion fits.
+Conditions on one column
 and of one kind run as one ``vmap``-batched program over their amplitudes,
 sharded over the local devices like :func:`jaxwave.sweep`.
 
@@ -46,7 +47,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from jaxwave.column import Column
 from jaxwave.differentiable import differentiable_pulse, fixed_bins_of
@@ -61,6 +61,7 @@ from jaxwave.tables import read_table
 from jaxwave.wavespeed import SPEED_BINS
 
 from .coverage import t_interval
+from .minimise import levenberg_marquardt, optax_steps
 
 ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "rho": "density", "mu": "friction",
            "damping": "damping_coefficient", "e": "damping_coefficient", "gamma_t": "tangential_damping"}
@@ -515,48 +516,6 @@ def _check_timestep(bounds, material: Material, names, step: int):
                              "Reduce dt, or check the targets: they ask for a stiffer or lighter material") from None
 
 
-def _minimise(loss, z, names, initial, steps, optimizer, tolerance, gradient_tolerance, progress, check):
-    """Optax steps on ``loss(z)``: (z, history, converged, evaluations);
-    ``check(z, step)`` refuses the point each step reaches."""
-    if optimizer is None:
-        opt, value_and_grad = optax.lbfgs(), optax.value_and_grad_from_state(loss)
-    else:
-        opt = optax.with_extra_args_support(optimizer)
-        plain = jax.value_and_grad(loss)
-
-        def value_and_grad(z, state):
-            return plain(z)
-
-    @jax.jit
-    def step(z, state):
-        value, grad = value_and_grad(z, state=state)
-        updates, state = opt.update(grad, state, z, value=value, grad=grad, value_fn=loss)
-        return optax.apply_updates(z, updates), state, value, grad
-
-    state = opt.init(z)
-    history, converged, evaluations = [], False, 0
-    for k in range(steps):
-        new_z, new_state, value, grad = step(z, state)
-        evaluations += 1 + int(optax.tree_utils.tree_get(new_state, "num_linesearch_steps", 0))
-        entry = {"step": k, "loss": float(value), "gradient_norm": float(jnp.linalg.norm(grad)),
-                 **{n: float(_from_free(n, z[i], initial)) for i, n in enumerate(names)}}
-        history.append(entry)
-        if progress:
-            print("  step {step:3d}  loss {loss:.3e}  |grad| {gradient_norm:.2e}  ".format(**entry)
-                  + "  ".join(f"{n} = {entry[n]:.6g}" for n in names), flush=True)
-        if not np.isfinite(value):
-            raise FloatingPointError(
-                f"the loss is {float(value)} at step {k} ({entry}): a pulse did not reach the measured bins "
-                "within the duration (lengthen it, or measure nearer the piston), or a run failed "
-                "(neighbour rows overflowed or a grain escaped: start nearer the answer)")
-        if value < tolerance or entry["gradient_norm"] < gradient_tolerance:
-            converged = True
-            break
-        check(new_z, k)
-        z, state = new_z, new_state
-    return z, history, converged, evaluations
-
-
 def _parameter_dofs(jac, parts, precision) -> np.ndarray:
     """Each parameter's degrees of freedom (p,): Welch-Satterthwaite over the
     variance parts of the residuals its estimate is a weighted sum of."""
@@ -614,7 +573,9 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
       initial: the starting material (default the column's); its model terms
         (friction, damping) are kept.
       steps: optimiser steps at most; optimizer: an optax
-        GradientTransformation (default ``optax.lbfgs()``).
+        GradientTransformation on the loss (default None: Levenberg-Marquardt
+        on the residuals, each evaluation one forward-mode pass giving the
+        residuals and their Jacobian, :mod:`inverse.minimise`).
       tolerance: stop when the loss is below this, or (converged to a
         stationary point) the gradient norm below ``gradient_tolerance``.
       noise: relative 1-sigma of the targets, for ``std``. Targets with a
@@ -651,14 +612,24 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     bounds = _timestep_bounds(conditions, initial)
     residuals = _residual_fn(conditions, names, initial, bins, top)
 
-    @forward_gradient    # one forward pass carrying a tangent per parameter, cheaper than the reverse sweep
-    def loss(z):
-        return jnp.mean(residuals(z)[0] ** 2)
-
     z = jnp.asarray([_to_free(n, getattr(initial, n), initial) for n in names], jnp.float64)
-    z, history, converged, evaluations = _minimise(
-        loss, z, names, initial, steps, optimizer, tolerance, gradient_tolerance, progress,
-        lambda at, step: _check_timestep(bounds, _material_at(at, names, initial), names, step))
+
+    def report(at):
+        return {n: float(_from_free(n, at[i], initial)) for i, n in enumerate(names)}
+
+    def check(at, step):
+        _check_timestep(bounds, _material_at(at, names, initial), names, step)
+
+    if optimizer is None:
+        z, history, converged, evaluations = levenberg_marquardt(residuals, z, steps, tolerance,
+                                                                 gradient_tolerance, progress, report, check)
+    else:
+        @forward_gradient    # one forward pass carrying a tangent per parameter, cheaper than the reverse sweep
+        def loss(z):
+            return jnp.mean(residuals(z)[0] ** 2)
+
+        z, history, converged, evaluations = optax_steps(loss, z, optimizer, steps, tolerance, gradient_tolerance,
+                                                         progress, report, check)
     weighted = True in _with_errors(targets)
     values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted,
                                                                slopes)

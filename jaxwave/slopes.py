@@ -36,6 +36,23 @@ def _differentiated(out):
     return out[0] if isinstance(out, tuple) else out
 
 
+def jacobian_fn(f: Callable, method="forward") -> Callable:
+    """``at(z) -> (J (n, p), f(z))``: :func:`jacobian` of ``f`` by "forward"
+    or "reverse" mode, compiled once for every ``z`` of one shape."""
+    check_method(method)
+    if method not in METHODS:
+        raise ValueError(f"jacobian_fn takes a mode {METHODS}, got {method!r}: central differences call f "
+                         "as it is (jacobian)")
+    transform = jax.jacfwd if method == "forward" else jax.jacrev
+    compiled = jax.jit(transform(lambda q: (lambda o: (_differentiated(o), o))(f(q)), has_aux=True))
+
+    def at(z):
+        jac, out = compiled(jnp.asarray(z))
+        return jnp.reshape(jac, (-1, jnp.shape(z)[0])), out
+
+    return at
+
+
 def jacobian(f: Callable, z, method="forward", *, value: bool = True):
     """(J (n, p), f(z)) at ``z`` (p,) by ``method``: "forward" or "reverse"
     (jitted), or a step h in (0, 1) for central differences (``f`` called
@@ -45,9 +62,7 @@ def jacobian(f: Callable, z, method="forward", *, value: bool = True):
     check_method(method)
     z = jnp.asarray(z)
     if method in METHODS:
-        transform = jax.jacfwd if method == "forward" else jax.jacrev
-        jac, out = jax.jit(transform(lambda q: (lambda o: (_differentiated(o), o))(f(q)), has_aux=True))(z)
-        return jnp.reshape(jac, (-1, z.shape[0])), out
+        return jacobian_fn(f, method)(z)
     columns = []
     for k in range(z.shape[0]):
         step = jnp.zeros_like(z).at[k].set(method)

@@ -8,13 +8,13 @@ on a column of Hertz chains (the timestep check of each step reads it).
 """
 
 import math
+import re
 import types
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import re
 
 import inverse.inversion as inversion
 from inverse.inversion import OBSERVABLE_RANGES, Observed, Target, invert_material
@@ -157,7 +157,7 @@ def test_jaxwave_invert_prints_the_refused_step_in_one_line(closed_form, tmp_pat
         cli(["invert", str(targets), "--bins", "7,2", "--json", str(tmp_path / "fit.json")])
     err = capsys.readouterr().err.strip()
     assert stop.value.code == 2 and len(err.splitlines()) == 1
-    assert err.startswith("jaxwave invert: error: the fit's step 1 took youngs_modulus = ")     # no "--steps"
+    assert re.match(r"jaxwave invert: error: the fit's step \d+ took youngs_modulus = ", err)     # no "--steps"
     assert "resolves: E / (2 (1 - nu^2) rho) must stay <= " in err and not (tmp_path / "fit.json").exists()
 
 
