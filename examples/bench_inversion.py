@@ -3,18 +3,20 @@ the gradient path and by a scan of forward runs, timed side by side.
 
 seed-1000Pa, a damped (viscoelastic, c = 3e6 1/(m s)) Mindlin 1 mm P pulse
 of ``--duration`` (4 ms), f64. The target is the rotational share of the
-bed's kinetic energy of a forward run at ``--truth`` (mu = 0.35). Then:
+bed's kinetic energy of a forward run at ``--truth`` (mu = 0.45). Then:
 
-- ``invert_material`` fits mu alone from ``--start`` (0.5), E known, its
-  loss's gradient by forward mode (the compiled kernel's tangent call);
-- a scan runs ``jw.pulse`` at ``--grid`` mu values and reads mu back by
-  interpolating the share between the two grid points that bracket the
-  target (linear in ln mu).
+- ``invert_material`` fits mu alone from ``--start`` (0.5), E known, by
+  Levenberg-Marquardt on the residual, its slope by forward mode (the
+  compiled kernel's tangent call);
+- a scan runs ``jw.pulse`` at ``--grid`` mu values, then regula falsi in
+  ln mu inside the pair that brackets the target, until mu moves by less
+  than the gradient path's error (the same precision), at most ``--most``
+  runs.
 
 Each prints its mu, its error against the truth and its wall time, compile
 included (each path compiles once).
 
-    python examples/bench_inversion.py [--duration 4e-3] [--truth 0.35] [--grid 0.3,0.4,0.5,0.6]
+    python examples/bench_inversion.py [--duration 4e-3] [--truth 0.45] [--grid 0.3,0.4,0.5,0.6]
 """
 
 from __future__ import annotations
@@ -39,26 +41,37 @@ def share_of(column, material, duration: float) -> float:
     return float(np.asarray(observables_of(res.bins, res.arrival_times("soft"), res.bed_height))[SHARE])
 
 
-def scan(column, material, grid, target: float, duration: float) -> float:
-    """mu read back from forward runs at ``grid``: the share interpolated in ln mu."""
-    shares = [share_of(column, dataclasses.replace(material, friction=mu), duration) for mu in grid]
-    logs = np.log(grid)
-    for k in range(len(grid) - 1):
-        low, high = sorted((shares[k], shares[k + 1]))
-        if low <= target <= high:
-            t = (target - shares[k]) / (shares[k + 1] - shares[k])
-            return float(np.exp(logs[k] + t * (logs[k + 1] - logs[k])))
-    raise ValueError(f"the target share {target} lies outside the grid's shares {shares}")
+def scan(column, material, grid, target: float, duration: float, tolerance: float, most: int) -> tuple:
+    """(mu, runs): mu read back from forward runs: the share on ``grid``,
+    then regula falsi in ln mu inside the bracketing pair until mu moves by
+    less than ``tolerance`` (at most ``most`` runs in all)."""
+    def share(log_mu):
+        return share_of(column, dataclasses.replace(material, friction=float(np.exp(log_mu))), duration) - target
+
+    points = [(float(np.log(mu)), share(np.log(mu))) for mu in grid]
+    pairs = [(a, b) for a, b in zip(points, points[1:]) if a[1] * b[1] <= 0]
+    if not pairs:
+        raise ValueError(f"the target share {target} lies outside the grid's shares {[p[1] + target for p in points]}")
+    (low, high), mu = pairs[0], np.nan
+    while len(points) < most:
+        guess = low[0] - low[1] * (high[0] - low[0]) / (high[1] - low[1])
+        if abs(np.exp(guess) - mu) < tolerance:
+            break
+        mu, new = float(np.exp(guess)), (guess, share(guess))
+        points.append(new)
+        low, high = (new, high) if new[1] * low[1] > 0 else (low, new)
+    return mu, len(points)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--column", default="seed-1000Pa")
     parser.add_argument("--duration", type=float, default=4e-3, help="s")
-    parser.add_argument("--truth", type=float, default=0.35)
+    parser.add_argument("--truth", type=float, default=0.45)
     parser.add_argument("--start", type=float, default=0.5)
     parser.add_argument("--grid", default="0.3,0.4,0.5,0.6")
     parser.add_argument("--steps", type=int, default=8)
+    parser.add_argument("--most", type=int, default=10, help="forward runs the scan may take")
     args = parser.parse_args()
     column = jw.load_column(args.column)
     m = column.material
@@ -76,14 +89,13 @@ def main():
                              duration=args.duration)
     seconds = time.perf_counter() - start
     mu = float(result.material.friction)
-    print(f"| invert_material, forward mode, {result.evaluations} evaluations | {mu:.5f} | "
+    print(f"| invert_material (Levenberg-Marquardt, forward mode), {result.evaluations} evaluations | {mu:.5f} | "
           f"{abs(mu - args.truth):.1e} | {seconds:.1f} |", flush=True)
     grid = [float(x) for x in args.grid.split(",")]
     start = time.perf_counter()
-    mu = scan(column, material, grid, target, args.duration)
-    print(f"| scan of {len(grid)} forward runs | {mu:.5f} | {abs(mu - args.truth):.1e} | "
+    mu_scan, runs = scan(column, material, grid, target, args.duration, max(abs(mu - args.truth), 1e-5), args.most)
+    print(f"| scan of forward runs, {runs} runs | {mu_scan:.5f} | {abs(mu_scan - args.truth):.1e} | "
           f"{time.perf_counter() - start:.1f} |")
-
 
 if __name__ == "__main__":
     main()

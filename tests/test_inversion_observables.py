@@ -15,7 +15,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-
 import inverse.inversion as inversion
 from inverse.inversion import OBSERVABLE_RANGES, Observed, Target, invert_material
 from jaxwave.column import chain_column

@@ -186,7 +186,10 @@ def remap_history(old_idx, new_idx, history, pad: int):
     Shapes: idx (R, K), history (R, K, 3) -> (R, K_new, 3).
     """
     match = (old_idx[:, None, :] == new_idx[:, :, None]) & (new_idx[:, :, None] < pad)
-    return jnp.einsum("rnk,rkd->rnd", match.astype(history.dtype), history)
+    # A select and a sum, not a one-hot product: vmapped over tangents, a
+    # product with the unbatched match would put the tangent axis inside
+    # each slot, a layout the contact call then copies out of every step.
+    return jnp.sum(jnp.where(match[..., None], history[:, None, :, :], 0.0), axis=2)
 
 
 @jax.tree_util.register_dataclass
