@@ -14,7 +14,7 @@ import warnings
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from . import _command_starting
+from .starting import command_starting
 from .pulse_spec import PULSE_METHODS
 from .wavespeed import METHODS
 
@@ -449,7 +449,7 @@ def interrupted_line(args) -> str:
 
 
 def main(argv=None):
-    with _command_starting(command=True):
+    with command_starting(command=True):
         parser, sub = build_parser()
         args = parser.parse_args(_joined_negatives(sys.argv[1:] if argv is None else list(argv)))
     command = sub.choices[args.command]
