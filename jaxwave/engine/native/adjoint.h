@@ -85,44 +85,60 @@ T DampingFactorSlope(int64_t damping, T c) {
   return DampingFactor(damping, x).d[0];
 }
 
-// Mindlin's adjoint (Tangential of law.h): adds to the contact's bars and
-// returns the bars of a (contact radius), eta_n and f_n through it.
+// The intermediates of Tangential (law.h) on one touching contact, which
+// its adjoint reads: its force F_t and moment n x F_t among them.
 template <typename T>
-void TangentialAdjoint(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
+struct Mindlin {
+  T rot[3], cv[3], vt[3], p[3], xi[3], raw[3], f_t[3], moment[3];
+  T cvn, old_len2, h_n, new_len2, scale, k_t, eta_t, f_len2, cap, ratio;
+  bool keep, sliding;
+};
+
+template <typename T>
+void MindlinForward(const Law<T>& law, const T* normal, T a, T f_n, T eta, const T* v_rel, const T* spin,
+                    const T* history, Mindlin<T>& m) {
+  bool damped = law.damping != kUndamped;
+  Cross(spin, normal, m.rot);
+  for (int c = 0; c < 3; ++c) m.cv[c] = v_rel[c] - m.rot[c];
+  m.cvn = Dot(m.cv, normal);
+  for (int c = 0; c < 3; ++c) m.vt[c] = m.cv[c] - m.cvn * normal[c];
+  m.old_len2 = Dot(history, history), m.h_n = Dot(history, normal);
+  for (int c = 0; c < 3; ++c) m.p[c] = history[c] - m.h_n * normal[c];
+  m.new_len2 = Dot(m.p, m.p);
+  m.keep = m.new_len2 > 0;
+  m.scale = m.keep ? std::sqrt(m.old_len2 / m.new_len2) : T(0);
+  for (int c = 0; c < 3; ++c) m.xi[c] = m.scale * m.p[c] + law.dt * m.vt[c];
+  m.k_t = T(8) * law.g_eff * a, m.eta_t = law.x_gamma_t * eta;
+  for (int c = 0; c < 3; ++c) m.raw[c] = damped ? -m.k_t * m.xi[c] - m.eta_t * m.vt[c] : -m.k_t * m.xi[c];
+  m.f_len2 = Dot(m.raw, m.raw), m.cap = law.mu * std::abs(f_n);
+  m.sliding = m.f_len2 > m.cap * m.cap;
+  m.ratio = m.sliding ? m.cap / std::sqrt(m.f_len2) : T(1);
+  for (int c = 0; c < 3; ++c) m.f_t[c] = m.sliding ? m.raw[c] * m.ratio : m.raw[c];
+  Cross(normal, m.f_t, m.moment);
+}
+
+// Mindlin's adjoint: adds to the contact's bars and returns the bars of a
+// (contact radius), eta_n and f_n through it; ft_bar: F_t's cotangent.
+template <typename T>
+void TangentialAdjoint(const Law<T>& law, const Mindlin<T>& m, const T* normal, T a, T f_n, T eta, const T* spin,
                        const T* history, T* ft_bar, const T* xi_out_bar, ContactBars<T>& bar, LawBars<T>& lb,
                        T& a_bar, T& eta_bar, T& fn_bar) {
   bool damped = law.damping != kUndamped;
-  T rot[3], cv[3], vt[3], p[3], xi[3], ft[3];
-  Cross(spin, normal, rot);
-  for (int c = 0; c < 3; ++c) cv[c] = v_rel[c] - rot[c];
-  T cvn = Dot(cv, normal);
-  for (int c = 0; c < 3; ++c) vt[c] = cv[c] - cvn * normal[c];
-  T old_len2 = Dot(history, history), h_n = Dot(history, normal);
-  for (int c = 0; c < 3; ++c) p[c] = history[c] - h_n * normal[c];
-  T new_len2 = Dot(p, p);
-  bool keep = new_len2 > 0;
-  T scale = keep ? std::sqrt(old_len2 / new_len2) : T(0);
-  for (int c = 0; c < 3; ++c) xi[c] = scale * p[c] + law.dt * vt[c];
-  T k_t = T(8) * law.g_eff * a, eta_t = law.x_gamma_t * eta;
-  for (int c = 0; c < 3; ++c) ft[c] = damped ? -k_t * xi[c] - eta_t * vt[c] : -k_t * xi[c];
-  T f_len2 = Dot(ft, ft), cap = law.mu * std::abs(f_n);
-  bool sliding = f_len2 > cap * cap;
   T kt_bar = 0, etat_bar = 0, vt_bar[3] = {0, 0, 0}, xi_bar[3] = {0, 0, 0}, raw_bar[3];
-  if (sliding) {
-    T ratio = cap / std::sqrt(f_len2), capped[3], slip[3];
+  if (m.sliding) {
+    T slip[3];
     for (int c = 0; c < 3; ++c) {
-      capped[c] = ratio * ft[c];
-      slip[c] = -(damped ? capped[c] + eta_t * vt[c] : capped[c]) / k_t;
-      ft_bar[c] -= xi_out_bar[c] / k_t;
+      slip[c] = -(damped ? m.f_t[c] + m.eta_t * m.vt[c] : m.f_t[c]) / m.k_t;
+      ft_bar[c] -= xi_out_bar[c] / m.k_t;
     }
-    kt_bar -= Dot(xi_out_bar, slip) / k_t;
+    kt_bar -= Dot(xi_out_bar, slip) / m.k_t;
     if (damped) {
-      etat_bar -= Dot(xi_out_bar, vt) / k_t;
-      AddScaled(vt_bar, -eta_t / k_t, xi_out_bar);
+      etat_bar -= Dot(xi_out_bar, m.vt) / m.k_t;
+      AddScaled(vt_bar, -m.eta_t / m.k_t, xi_out_bar);
     }
-    T ratio_bar = Dot(ft_bar, ft);
-    T cap_bar = ratio_bar / std::sqrt(f_len2), f_len2_bar = T(-0.5) * ratio_bar * ratio / f_len2;
-    for (int c = 0; c < 3; ++c) raw_bar[c] = ratio * ft_bar[c] + T(2) * f_len2_bar * ft[c];
+    T ratio_bar = Dot(ft_bar, m.raw);
+    T cap_bar = ratio_bar / std::sqrt(m.f_len2), f_len2_bar = T(-0.5) * ratio_bar * m.ratio / m.f_len2;
+    for (int c = 0; c < 3; ++c) raw_bar[c] = m.ratio * ft_bar[c] + T(2) * f_len2_bar * m.raw[c];
     lb.mu += cap_bar * std::abs(f_n);
     fn_bar += cap_bar * law.mu * (f_n > 0 ? T(1) : (f_n < 0 ? T(-1) : T(0)));
   } else {
@@ -131,33 +147,33 @@ void TangentialAdjoint(const Law<T>& law, const T* normal, T a, T f_n, T eta, co
       xi_bar[c] = xi_out_bar[c];
     }
   }
-  kt_bar -= Dot(raw_bar, xi);
-  AddScaled(xi_bar, -k_t, raw_bar);
+  kt_bar -= Dot(raw_bar, m.xi);
+  AddScaled(xi_bar, -m.k_t, raw_bar);
   if (damped) {
-    etat_bar -= Dot(raw_bar, vt);
-    AddScaled(vt_bar, -eta_t, raw_bar);
+    etat_bar -= Dot(raw_bar, m.vt);
+    AddScaled(vt_bar, -m.eta_t, raw_bar);
   }
   lb.x_gamma_t += etat_bar * eta;
   eta_bar += etat_bar * law.x_gamma_t;
   lb.g += T(8) * a * kt_bar;
   a_bar += T(8) * law.g_eff * kt_bar;
-  T scale_bar = Dot(xi_bar, p), p_bar[3];
-  for (int c = 0; c < 3; ++c) p_bar[c] = scale * xi_bar[c];
+  T scale_bar = Dot(xi_bar, m.p), p_bar[3];
+  for (int c = 0; c < 3; ++c) p_bar[c] = m.scale * xi_bar[c];
   AddScaled(vt_bar, law.dt, xi_bar);
-  if (keep) {
-    T old_bar = scale_bar / (T(2) * scale * new_len2), new_bar = -scale_bar * scale / (T(2) * new_len2);
-    AddScaled(p_bar, T(2) * new_bar, p);
+  if (m.keep) {
+    T old_bar = scale_bar / (T(2) * m.scale * m.new_len2), new_bar = -scale_bar * m.scale / (T(2) * m.new_len2);
+    AddScaled(p_bar, T(2) * new_bar, m.p);
     AddScaled(bar.history, T(2) * old_bar, history);
   }
   T hn_bar = -Dot(p_bar, normal);
   AddScaled(bar.history, T(1), p_bar);
-  AddScaled(bar.normal, -h_n, p_bar);
+  AddScaled(bar.normal, -m.h_n, p_bar);
   AddScaled(bar.history, hn_bar, normal);
   AddScaled(bar.normal, hn_bar, history);
   T cvn_bar = -Dot(vt_bar, normal), cv_bar[3];
-  AddScaled(bar.normal, -cvn, vt_bar);
+  AddScaled(bar.normal, -m.cvn, vt_bar);
   for (int c = 0; c < 3; ++c) cv_bar[c] = vt_bar[c] + cvn_bar * normal[c];
-  AddScaled(bar.normal, cvn_bar, cv);
+  AddScaled(bar.normal, cvn_bar, m.cv);
   AddScaled(bar.v_rel, T(1), cv_bar);
   T rot_bar[3] = {-cv_bar[0], -cv_bar[1], -cv_bar[2]};
   AddCross(bar.spin, normal, rot_bar);
@@ -174,11 +190,12 @@ void ContactAdjoint(const Law<T>& law, T damping_slope, const T* normal, T overl
   T a = std::sqrt(r_eff * overlap), k_n = (T(4) / T(3)) * law.e_eff * a;
   T eta = damped ? NormalDamping(law, a, m_eff) : T(0), v_n = Dot(v_rel, normal);
   T f_n = k_n * overlap - (damped ? eta * v_n : T(0));
-  T f_t[3] = {0, 0, 0}, xi[3];
+  Mindlin<T> m;
+  T f_t[3] = {0, 0, 0};
   for (int c = 0; c < 3; ++c) moment[c] = 0;
   if (law.frictional) {
-    if (damped) Tangential<T, true>(law, normal, a, f_n, eta, v_rel, spin, history, f_t, moment, xi);
-    else Tangential<T, false>(law, normal, a, f_n, eta, v_rel, spin, history, f_t, moment, xi);
+    MindlinForward(law, normal, a, f_n, eta, v_rel, spin, history, m);
+    for (int c = 0; c < 3; ++c) f_t[c] = m.f_t[c], moment[c] = m.moment[c];
   }
   for (int c = 0; c < 3; ++c) force[c] = f_n * normal[c] + f_t[c];
   T fn_bar = Dot(w.force, normal) + w.normal_force, a_bar = 0, eta_bar = 0;
@@ -187,7 +204,7 @@ void ContactAdjoint(const Law<T>& law, T damping_slope, const T* normal, T overl
     T ft_bar[3] = {w.force[0], w.force[1], w.force[2]};
     AddCross(ft_bar, w.moment, normal);   // moment = n x F_t
     AddCross(bar.normal, f_t, w.moment);
-    TangentialAdjoint(law, normal, a, f_n, eta, v_rel, spin, history, ft_bar, w.history, bar, lb, a_bar, eta_bar,
+    TangentialAdjoint(law, m, normal, a, f_n, eta, spin, history, ft_bar, w.history, bar, lb, a_bar, eta_bar,
                       fn_bar);
   }
   if (damped) {
