@@ -7,11 +7,13 @@ bed's kinetic energy of a forward run at ``--truth`` (mu = 0.45). Then:
 
 - ``invert_material`` fits mu alone from ``--start`` (0.5), E known, by
   Levenberg-Marquardt on the residual, its slope by forward mode (the
-  compiled kernel's tangent call);
+  compiled kernel's tangent call), then by central differences of forward
+  runs over ``--secant-step`` in ln mu (``fit_slopes``: the share moves in
+  small steps as contacts start or stop slipping);
 - a scan runs ``jw.pulse`` at ``--grid`` mu values, then regula falsi in
   ln mu inside the pair that brackets the target, until mu moves by less
-  than the gradient path's error (the same precision), at most ``--most``
-  runs.
+  than the better gradient path's error (the same precision), at most
+  ``--most`` runs.
 
 Each prints its mu, its error against the truth and its wall time, compile
 included (each path compiles once).
@@ -72,6 +74,7 @@ def main():
     parser.add_argument("--grid", default="0.3,0.4,0.5,0.6")
     parser.add_argument("--steps", type=int, default=8)
     parser.add_argument("--most", type=int, default=10, help="forward runs the scan may take")
+    parser.add_argument("--secant-step", type=float, default=0.05, help="central-difference step in ln mu")
     args = parser.parse_args()
     column = jw.load_column(args.column)
     m = column.material
@@ -82,18 +85,21 @@ def main():
           f"{target:.6f} at mu = {args.truth}\n")
     print("| path | mu | error | wall s |")
     print("|---|---|---|---|")
-    start = time.perf_counter()
-    result = invert_material(column, [dict(column=column, kind="P", amplitude=1e-3,
-                                           observables={"rotational_share": target})],
-                             params=("friction",), initial=material, steps=args.steps, progress=False,
-                             duration=args.duration)
-    seconds = time.perf_counter() - start
-    mu = float(result.material.friction)
-    print(f"| invert_material (Levenberg-Marquardt, forward mode), {result.evaluations} evaluations | {mu:.5f} | "
-          f"{abs(mu - args.truth):.1e} | {seconds:.1f} |", flush=True)
+    errors = []
+    for slopes in ("forward", args.secant_step):
+        start = time.perf_counter()
+        result = invert_material(column, [dict(column=column, kind="P", amplitude=1e-3,
+                                               observables={"rotational_share": target})],
+                                 params=("friction",), initial=material, steps=args.steps, progress=False,
+                                 fit_slopes=slopes, duration=args.duration)
+        mu = float(result.material.friction)
+        errors.append(abs(mu - args.truth))
+        label = "forward mode" if slopes == "forward" else f"central differences, h = {slopes:g}"
+        print(f"| invert_material (Levenberg-Marquardt, slopes by {label}), {result.evaluations} evaluations | "
+              f"{mu:.5f} | {errors[-1]:.1e} | {time.perf_counter() - start:.1f} |", flush=True)
     grid = [float(x) for x in args.grid.split(",")]
     start = time.perf_counter()
-    mu_scan, runs = scan(column, material, grid, target, args.duration, max(abs(mu - args.truth), 1e-5), args.most)
+    mu_scan, runs = scan(column, material, grid, target, args.duration, max(min(errors), 1e-5), args.most)
     print(f"| scan of forward runs, {runs} runs | {mu_scan:.5f} | {abs(mu_scan - args.truth):.1e} | "
           f"{time.perf_counter() - start:.1f} |")
 

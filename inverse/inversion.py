@@ -560,7 +560,8 @@ def _uncertainty(residuals, z, names, initial, noise, weighted: bool, slopes: st
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
                     steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
                     noise: float | None = None, bins=SPEED_BINS, top: float = TOP, progress: bool = True,
-                    slopes: str | float = "forward", **pulse_options) -> InversionResult:
+                    slopes: str | float = "forward", fit_slopes: str | float = "forward",
+                    **pulse_options) -> InversionResult:
     """Fit ``params`` of ``initial`` so the simulated pulses match ``targets``.
 
     Args:
@@ -595,6 +596,9 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
         put steps in an observable that a derivative at one point does not
         see (docs/validation.md, "Sensitivity to friction"). ``steps=0``
         gives the uncertainty at ``initial`` alone.
+      fit_slopes: the Jacobian the default minimiser steps with, as
+        ``slopes``: "forward", or a central-difference step h, for residuals
+        that move in steps (each evaluation then 2p + 1 forward runs).
       pulse_options: as :func:`jaxwave.pulse` (duration, dt, n_bins, ...).
 
     Targets outside their physical range (a share outside [0, 1], a speed
@@ -604,6 +608,7 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     naming the bound on each fitted parameter.
     """
     check_method(slopes)
+    check_method(fit_slopes)
     if not (isinstance(steps, int) and steps >= 0):
         raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
     names, targets, initial = _checked(column, targets, params, initial, noise)
@@ -622,7 +627,8 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
 
     if optimizer is None:
         z, history, converged, evaluations = levenberg_marquardt(residuals, z, steps, tolerance,
-                                                                 gradient_tolerance, progress, report, check)
+                                                                 gradient_tolerance, progress, report, check,
+                                                                 fit_slopes)
     else:
         @forward_gradient    # one forward pass carrying a tangent per parameter, cheaper than the reverse sweep
         def loss(z):

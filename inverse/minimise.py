@@ -4,7 +4,9 @@
 evaluation is one forward-mode pass through the simulator that gives the
 residuals r and their Jacobian J together (:func:`jaxwave.slopes.jacobian_fn`),
 and a step solves (JᵀJ + λ diag JᵀJ) δz = -Jᵀr, kept where it lowers the
-loss mean(r²), else retried with λ ten times larger. A least-squares fit
+loss mean(r²), else retried with λ ten times larger. Where the residuals
+move in small steps (contacts that start or stop slipping), central
+differences over a finite step give J the trend's slope instead. A least-squares fit
 of one or two parameters then takes a handful of evaluations.
 :func:`optax_steps` runs any optax transformation on the loss instead.
 
@@ -20,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxwave.slopes import jacobian_fn
+from jaxwave.slopes import METHODS, jacobian, jacobian_fn
 
 LARGEST_DAMPING = 1e10   # lambda past which no step lowers the loss: a stationary point
 
@@ -41,9 +43,18 @@ def _entry(k: int, value: float, gradient, report, z, progress: bool) -> dict:
 
 
 def levenberg_marquardt(residuals, z, steps: int, tolerance: float, gradient_tolerance: float, progress: bool,
-                        report, check):
-    """Levenberg-Marquardt on ``residuals(z) -> (r, aux)`` (module docstring)."""
-    at = jacobian_fn(residuals)
+                        report, check, slopes="forward"):
+    """Levenberg-Marquardt on ``residuals(z) -> (r, aux)`` (module docstring);
+    ``slopes``: J by "forward" (or "reverse") mode, or by central differences with that step
+    in z (2p forward runs an evaluation, the trend's slope where the
+    residuals move in steps)."""
+    if slopes in METHODS:
+        at = jacobian_fn(residuals, slopes)
+    else:
+        compiled = jax.jit(residuals)
+
+        def at(q):
+            return jacobian(compiled, q, slopes)
 
     def evaluate(q):
         jac, (r, _) = at(q)

@@ -7,6 +7,7 @@ their t intervals follow by hand. Its reference pulse is a default P pulse
 on a column of Hertz chains (the timestep check of each step reads it).
 """
 
+import dataclasses
 import math
 import re
 import types
@@ -197,6 +198,20 @@ def test_secant_slopes_follow_the_trend_where_forward_mode_sees_the_steps(monkey
     assert secant.free_std["friction"] == pytest.approx(trend, rel=1e-3)     # central differences: O(h^2)
     assert forward.free_std["friction"] == pytest.approx(trend / 3, rel=1e-6)
     assert secant.free_std["youngs_modulus"] == pytest.approx(forward.free_std["youngs_modulus"], rel=1e-3)
+
+
+def test_a_fit_stepping_with_secant_slopes_reaches_the_stepped_share(monkeypatch):
+    """fit_slopes=h: Levenberg-Marquardt steps along the trend of a share
+    that moves in teeth, and lands within a tooth of the truth."""
+    monkeypatch.setattr(inversion, "differentiable_pulse", lambda *args, **kw: SteppedShareProgram())
+    truth = Material(2 * E0, 0.25, 2000.0, friction=0.3)
+    bins, _ = SteppedShareProgram().bins(truth)
+    share = float(jnp.sum(bins.rke) / jnp.sum(bins.tke + bins.rke))
+    target = [Target("closed form", "P", 1e-3, observables={"rotational_share": share})]
+    res = invert_material("closed form", target, params=("mu",), initial=dataclasses.replace(truth, friction=0.5),
+                          steps=20, progress=False, fit_slopes=5 * TOOTH)
+    assert abs(math.log(float(res.material.friction) / 0.3)) <= TOOTH
+    assert res.converged and res.loss_history[-1] < 1e-3 * res.loss_history[0]
 
 
 @pytest.mark.parametrize("slopes", [0.0, 1.5, "backward", True])
