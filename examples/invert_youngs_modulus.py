@@ -5,7 +5,7 @@ on one set of packings of a shipped ensemble (``--targets``, members at the
 true material: LL chondrite, E = 2.1e10 Pa, and mu = 0.5 for the friction
 part). The inversion runs on a different set (``--fit``), starting from
 E = ``--start-e`` (default 1e10 Pa, half the truth) and mu = 0.2, with
-``inverse.invert_material``: L-BFGS through the simulator on the ensemble
+``inverse.invert_material``: Levenberg-Marquardt through the simulator on the ensemble
 mean. Each residual is over the standard
 error of the difference (the targets' and the fitted ensemble mean's), so
 the reported 1-sigma includes the packing-to-packing scatter of both sets;
