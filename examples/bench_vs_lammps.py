@@ -10,14 +10,9 @@ legacy ``pair_style gran/hertz/history`` (the same force with k_n = 4/3 E_eff,
 gamma_n = c). Every jaxwave case runs once to compile and is timed on the
 next runs; each case is timed ``--repeat`` times, interleaved, best kept.
 
-Then, in jaxwave only:
-- a batch of 8 pulses of one kind (8 amplitudes): the batched program
-  against the same 8 pulses one by one (throughput ratio);
-- the cost of a gradient of the fitted wave speed against the forward run
-  of the same function: ``jax.grad`` with respect to the whole material
-  (reverse mode), and with respect to ln E, the parameter the inversion
-  example fits, in reverse mode and in forward mode
-  (``jaxwave.slopes.forward_gradient``, what ``invert_material`` uses).
+Then, in jaxwave only, a batch of 8 pulses of one kind (8 amplitudes): the
+batched program against the same 8 pulses one by one (throughput ratio).
+The cost of derivatives against the forward run: examples/bench_gradients.py.
 
     python examples/bench_vs_lammps.py [--quick] [--column seed-1000Pa] [--duration 4e-3] [--repeat 2]
 
@@ -29,7 +24,6 @@ cores. ``JAXWAVE_KERNEL=xla`` runs the same cases on the pure-JAX kernel;
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import tempfile
@@ -37,12 +31,9 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxwave as jw
-from jaxwave.differentiable import wave_speed_fn
-from jaxwave.slopes import forward_gradient
 from jaxwave.engine import native
 from jaxwave.pulse import pulses
 from jaxwave.wavespeed import arrival_times, speed_fit
@@ -119,42 +110,18 @@ def batch_row(column, duration: float, repeat: int, size: int = 8):
     return best[True], best[False]
 
 
-def gradient_row(column, friction: float, duration: float, repeat: int) -> dict:
-    """Seconds of the forward run and of each gradient of the fitted wave speed."""
-    material = bench_material(column, friction)
-    f = wave_speed_fn(column, "P", AMPLITUDE, bins="fit", duration=duration, material=material)
-
-    def of_log_e(z):   # the inversion's free parameter
-        return f(dataclasses.replace(material, youngs_modulus=jnp.exp(z[0])))
-
-    log_e = jnp.log(jnp.asarray([material.youngs_modulus]))
-    cases = {"forward": (jax.jit(f), material), "reverse, whole material": (jax.jit(jax.grad(f)), material),
-             "reverse, ln E": (jax.jit(jax.grad(of_log_e)), log_e),
-             "forward mode, ln E": (jax.jit(jax.grad(forward_gradient(of_log_e))), log_e)}
-    for fn, x in cases.values():
-        jax.block_until_ready(fn(x))
-    best = dict.fromkeys(cases, np.inf)
-    for _ in range(repeat):
-        for name, (fn, x) in cases.items():
-            start = time.perf_counter()
-            jax.block_until_ready(fn(x))
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--column", default="seed-1000Pa")
     parser.add_argument("--duration", type=float, default=4e-3, help="pulse duration, s")
     parser.add_argument("--batch-duration", type=float, default=1e-3)
-    parser.add_argument("--gradient-duration", type=float, default=1e-3)
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="short runs (about a minute of timing)")
-    parser.add_argument("--only", choices=("pulses", "batch", "gradient"), default=None, help="run one part")
+    parser.add_argument("--only", choices=("pulses", "batch"), default=None, help="run one part")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     if args.quick:
-        args.duration, args.batch_duration, args.gradient_duration, args.repeat = 1e-3, 2e-4, 4e-4, 1
+        args.duration, args.batch_duration, args.repeat = 1e-3, 2e-4, 1
     column = jw.load_column(args.column)
     n, steps = column.n_particles, int(round(args.duration / DT))
     print(f"{args.column}: {n} particles, {steps} steps of 1 us, damped 1 mm P pulse (viscoelastic, "
@@ -182,20 +149,6 @@ def main():
               f"{len(jax.local_devices())} jax device(s): batched {batched:.2f} s, one by one {sequential:.2f} s: "
               f"batched throughput {sequential / batched:.2f}x one by one", flush=True)
         report["batch"] = dict(batched=batched, sequential=sequential)
-    if args.only in (None, "gradient"):
-        print(f"\nGradient of the fitted wave speed w.r.t. the material, {args.gradient_duration * 1e3:g} ms "
-              "damped pulse:")
-        print("| contacts | gradient | forward s | gradient s | gradient / forward |")
-        print("|---|---|---|---|---|")
-        report["gradient"] = []
-        for friction in (0.0, FRICTION):
-            seconds = gradient_row(column, friction, args.gradient_duration, args.repeat)
-            contacts = "frictionless" if friction == 0 else f"Mindlin mu = {friction:g}"
-            for name, s in seconds.items():
-                if name != "forward":
-                    print(f"| {contacts} | {name} | {seconds['forward']:.2f} | {s:.2f} | "
-                          f"{s / seconds['forward']:.2f}x |", flush=True)
-            report["gradient"].append(dict(friction=friction, **seconds))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
 

@@ -402,22 +402,19 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContacts, jaxwave::Contacts,
                                   .Ret<ffi::AnyBuffer>()   // wall force ()
                                   .Ret<ffi::AnyBuffer>()); // largest strain () or (0,)
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContactsTangent, jaxwave::ContactsTangent,
-                              ffi::Ffi::Bind()
-                                  .Ctx<ffi::ThreadPool>()
-                                  .Attr<int64_t>("damping")
-                                  .Attr<int64_t>("frictional")
-                                  .Attr<int64_t>("wall")
-                                  .Attr<int64_t>("energy")
-                                  .RemainingArgs()
-                                  .RemainingRets());
+// The tangent and adjoint calls take the same attributes, then their
+// arguments and results as native/derivatives.py names them in order.
+static auto DerivativeCall() {
+  return ffi::Ffi::Bind()
+      .Ctx<ffi::ThreadPool>()
+      .Attr<int64_t>("damping")
+      .Attr<int64_t>("frictional")
+      .Attr<int64_t>("wall")
+      .Attr<int64_t>("energy")
+      .RemainingArgs()
+      .RemainingRets();
+}
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContactsAdjoint, jaxwave::ContactsAdjoint,
-                              ffi::Ffi::Bind()
-                                  .Ctx<ffi::ThreadPool>()
-                                  .Attr<int64_t>("damping")
-                                  .Attr<int64_t>("frictional")
-                                  .Attr<int64_t>("wall")
-                                  .Attr<int64_t>("energy")
-                                  .RemainingArgs()
-                                  .RemainingRets());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContactsTangent, jaxwave::ContactsTangent, DerivativeCall());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxwaveContactsAdjoint, jaxwave::ContactsAdjoint, DerivativeCall());
