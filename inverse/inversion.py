@@ -557,6 +557,20 @@ def _uncertainty(residuals, z, names, initial, noise, weighted: bool, slopes: st
     return values, std, per_percent, dict(zip(names, map(float, dofs))), free_std, r
 
 
+def _fit(residuals, z, optimizer, fit_slopes, report, check, **options):
+    """(z, history, converged, evaluations): Levenberg-Marquardt on the
+    residuals, or ``optimizer`` (optax) on their mean square with a
+    forward-mode gradient (:mod:`inverse.minimise`)."""
+    if optimizer is None:
+        return levenberg_marquardt(residuals, z, report=report, check=check, slopes=fit_slopes, **options)
+
+    @forward_gradient    # one forward pass carrying a tangent per parameter, cheaper than the reverse sweep
+    def loss(z):
+        return jnp.mean(residuals(z)[0] ** 2)
+
+    return optax_steps(loss, z, optimizer, report=report, check=check, **options)
+
+
 def invert_material(column, targets, params=("youngs_modulus",), initial: Material | None = None, *,
                     steps: int = 30, optimizer=None, tolerance: float = 1e-12, gradient_tolerance: float = 1e-8,
                     noise: float | None = None, bins=SPEED_BINS, top: float = TOP, progress: bool = True,
@@ -625,17 +639,9 @@ def invert_material(column, targets, params=("youngs_modulus",), initial: Materi
     def check(at, step):
         _check_timestep(bounds, _material_at(at, names, initial), names, step)
 
-    if optimizer is None:
-        z, history, converged, evaluations = levenberg_marquardt(residuals, z, steps, tolerance,
-                                                                 gradient_tolerance, progress, report, check,
-                                                                 fit_slopes)
-    else:
-        @forward_gradient    # one forward pass carrying a tangent per parameter, cheaper than the reverse sweep
-        def loss(z):
-            return jnp.mean(residuals(z)[0] ** 2)
-
-        z, history, converged, evaluations = optax_steps(loss, z, optimizer, steps, tolerance, gradient_tolerance,
-                                                         progress, report, check)
+    z, history, converged, evaluations = _fit(residuals, z, optimizer, fit_slopes, report, check, steps=steps,
+                                              tolerance=tolerance, gradient_tolerance=gradient_tolerance,
+                                              progress=progress)
     weighted = True in _with_errors(targets)
     values, std, per_percent, dofs, free_std, r = _uncertainty(residuals, z, names, initial, noise, weighted,
                                                                slopes)

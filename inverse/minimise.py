@@ -4,10 +4,11 @@
 evaluation is one forward-mode pass through the simulator that gives the
 residuals r and their Jacobian J together (:func:`jaxwave.slopes.jacobian_fn`),
 and a step solves (JᵀJ + λ diag JᵀJ) δz = -Jᵀr, kept where it lowers the
-loss mean(r²), else retried with λ ten times larger. Where the residuals
-move in small steps (contacts that start or stop slipping), central
-differences over a finite step give J the trend's slope instead. A least-squares fit
-of one or two parameters then takes a handful of evaluations.
+loss mean(r²), else retried with λ ten times larger; after four retries
+in a row the point is taken as stationary. A least-squares fit of one or
+two parameters takes a handful of evaluations. Where the residuals move
+in small steps (contacts that start or stop slipping), central
+differences over a finite step give J the trend's slope instead.
 :func:`optax_steps` runs any optax transformation on the loss instead.
 
 Both return ``(z, history, converged, evaluations)``: one history entry a
@@ -24,7 +25,7 @@ import optax
 
 from jaxwave.slopes import METHODS, jacobian, jacobian_fn
 
-LARGEST_DAMPING = 1e10   # lambda past which no step lowers the loss: a stationary point
+REJECTIONS = 4   # steps in a row that do not lower the loss (lambda x 1e4): stationary at the residuals' resolution
 
 
 def _entry(k: int, value: float, gradient, report, z, progress: bool) -> dict:
@@ -70,7 +71,7 @@ def levenberg_marquardt(residuals, z, steps: int, tolerance: float, gradient_tol
             return z, history, True, evaluations
         normal = jac.T @ jac
         scale = np.diag(np.diag(normal)) + 1e-12 * np.trace(normal) / len(z) * np.eye(len(z))
-        while damping < LARGEST_DAMPING:
+        for _ in range(REJECTIONS):
             candidate = z + np.linalg.solve(normal + damping * scale, -jac.T @ r)
             check(jnp.asarray(candidate), k)
             r_new, jac_new = evaluate(jnp.asarray(candidate))
