@@ -333,3 +333,44 @@ def test_tangents_along_a_vmapped_axis_are_the_tangents_one_by_one(top):
     for k in range(3):
         np.testing.assert_array_equal(lanes[k], single[k])
     np.testing.assert_allclose(batched, jnp.stack(apart), rtol=1e-12)
+
+
+_PULSE_DERIVATIVES = """
+import json, sys
+import jax, numpy as np
+import jaxwave as jw
+from jaxwave.column import top_of
+from jaxwave.differentiable import wave_speed_fn
+from jaxwave.engine import native
+from jaxwave.sensitivity import OBSERVABLES, sensitivity
+column = top_of(jw.load_column("seed-1000Pa"), 0.3)
+m = column.material
+material = jw.Material(m.youngs_modulus, m.poisson_ratio, m.density, friction=0.5, damping="viscoelastic",
+                       damping_coefficient=3e6)
+options = dict(duration=5e-4, n_bins=10)
+slopes = sensitivity(column, "P", 1e-3, material=material, arrival="rise", **options)
+speed = wave_speed_fn(column, "P", 1e-3, bins="fit", material=material, arrival="rise", **options)
+grad = jax.grad(speed)(material)
+print(json.dumps(dict(native=native.available(), slopes={k: slopes[k] for k in ("speed_bed", "rotational_share")},
+                      grad=[float(grad.youngs_modulus), float(grad.friction), float(grad.density)])))
+"""
+
+
+@pytest.mark.slow
+def test_derivatives_through_a_pulse_are_the_pure_jax_kernels():
+    """Through a whole 0.5 ms Mindlin pulse (the top 0.3 m of seed-1000Pa),
+    the fitted speed's and the rotational share's forward-mode slopes in
+    (ln mu, ln E) and the speed's reverse-mode gradient are the pure-JAX
+    kernel's (JAXWAVE_KERNEL=xla, another process) to 1e-10."""
+    runs = {}
+    for kernel in ("native", "xla"):
+        env = dict(os.environ, JAXWAVE_KERNEL=kernel)
+        out = subprocess.run([sys.executable, "-c", _PULSE_DERIVATIVES], env=env, capture_output=True, text=True,
+                             check=True).stdout
+        runs[kernel] = json.loads(out.strip().splitlines()[-1])
+    assert runs["native"]["native"] and not runs["xla"]["native"]
+    for name in ("speed_bed", "rotational_share"):
+        value, d_mu, d_e = runs["native"]["slopes"][name]
+        assert abs(d_mu) > 0 and abs(d_e) > 0
+        np.testing.assert_allclose(runs["native"]["slopes"][name], runs["xla"]["slopes"][name], rtol=1e-10)
+    np.testing.assert_allclose(runs["native"]["grad"], runs["xla"]["grad"], rtol=1e-10)

@@ -134,7 +134,7 @@ JAXWAVE_INLINE void Tangential(const Law<T>& law, const T* normal, T a, T f_n, T
 
 // contact_law.normal_force, then contact_law.mindlin_force with friction.
 template <typename T>
-JAXWAVE_INLINE void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
+inline void Evaluate(const Law<T>& law, const T* normal, T overlap, T r_eff, T m_eff, const T* v_rel,
                      const T* spin, const T* history, Result<T>& out) {
   T a = Sqrt(r_eff * overlap);
   T f_n = (T(4) / T(3)) * law.e_eff * a * overlap;

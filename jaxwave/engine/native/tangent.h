@@ -365,7 +365,9 @@ void TangentLanes(ffi::ThreadPool& pool, int64_t damping, bool frictional, bool 
 }
 
 // Every batch member of the call: the last batch dimension's lanes in
-// groups of 8, 4, 2, 1 when they share their primal, else one by one.
+// pairs when they share their primal, else one by one (wider groups
+// compile for longer than they save: a pair already shares the primal's
+// loads and roundings).
 template <typename T>
 void TangentBatch(ffi::ThreadPool& pool, int64_t damping, bool frictional, bool wall, bool energy,
                   const std::vector<Batched>& args, const std::vector<Batched>& results) {
@@ -383,9 +385,7 @@ void TangentBatch(ffi::ThreadPool& pool, int64_t damping, bool frictional, bool 
     for (int64_t l = 0; l < lanes;) {
       if (!coord.empty()) coord.back() = l;
       int64_t left = grouped ? lanes - l : 1;
-      if (left >= 8) TangentLanes<T, 8>(pool, damping, frictional, wall, energy, args, results, coord), l += 8;
-      else if (left >= 4) TangentLanes<T, 4>(pool, damping, frictional, wall, energy, args, results, coord), l += 4;
-      else if (left >= 2) TangentLanes<T, 2>(pool, damping, frictional, wall, energy, args, results, coord), l += 2;
+      if (left >= 2) TangentLanes<T, 2>(pool, damping, frictional, wall, energy, args, results, coord), l += 2;
       else TangentLanes<T, 1>(pool, damping, frictional, wall, energy, args, results, coord), l += 1;
     }
   }
