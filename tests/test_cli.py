@@ -137,7 +137,8 @@ SCRIPT = Path(sysconfig.get_path("scripts")) / "jaxwave"
 
 
 @pytest.mark.skipif(not SCRIPT.is_file(), reason="the jaxwave script is not installed")
-@pytest.mark.parametrize("start, delay", [("bare", 0.05), ("imported", 0.2)])   # in the package's imports; in main
+@pytest.mark.parametrize("start, delay", [("bare", 0.05), pytest.param("imported", 0.2, marks=pytest.mark.slow)])
+# in the package's imports; in main (the second a slow validation: a child that imports everything first)
 def test_ctrl_c_while_the_command_starts_is_one_line_and_exits_130(tmp_path, start, delay):
     out = tmp_path / "study"
     child = subprocess.Popen([sys.executable, "-c", EARLY_CTRL_C, start, str(SCRIPT), "study", "--out", str(out)],

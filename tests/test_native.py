@@ -101,6 +101,7 @@ def test_every_output_matches_the_xla_kernel(top, friction, damping, history_sca
     assert float(jnp.abs(xla.force).max()) > 0
 
 
+@pytest.mark.slow   # float32 is an opt-in: its own compiled programs
 def test_float32_matches_the_xla_kernel(top):
     material = _material(top, 0.5, "viscoelastic", jnp.float32)
     kernel, inputs, radius, mass, member_inv = _inputs(top, material, 1e-7, precision="f32")
@@ -275,9 +276,13 @@ def _relative(a, b):
     return np.sqrt(num / sum(float(jnp.sum(y ** 2)) for _, y in pairs))
 
 
+SLOW = pytest.mark.slow
+
+
 @pytest.mark.parametrize("friction,damping,history_scale", [   # histories of 1e-9 m: mostly sticking; 1e-6: sliding
-    (0.0, None, 1e-9), (0.5, "viscoelastic", 1e-9), (0.5, "viscoelastic", 1e-6), (0.3, "tsuji", 1e-6),
-    (0.3, "coeff_restitution", 1e-9)])
+    (0.5, "viscoelastic", 1e-6), pytest.param(0.3, "tsuji", 1e-6, marks=SLOW),
+    pytest.param(0.0, None, 1e-9, marks=SLOW), pytest.param(0.5, "viscoelastic", 1e-9, marks=SLOW),
+    pytest.param(0.3, "coeff_restitution", 1e-9, marks=SLOW)])
 def test_the_tangent_and_adjoint_calls_are_the_xla_kernels_derivatives(top, friction, damping, history_scale):
     """Every output's JVP along random tangents of every input (positions,
     velocities, spins, histories, radii, masses, the material), grains, floor

@@ -7,9 +7,9 @@
 // term by term, so the two evaluations are exact opposites and so are the
 // two history copies. A row needs no other row's results: rows are split
 // into blocks over XLA's intra-op threads, each summed in slot order, so the
-// result does not depend on the threads. The contact law follows
-// jaxwave/engine/contact_law.py term by term; the derivatives are the XLA
-// kernel's (jaxwave/engine/native/__init__.py).
+// result does not depend on the threads. The contact law (law.h) follows
+// jaxwave/engine/contact_law.py term by term; its derivatives are the
+// tangent and adjoint calls (tangent.h, adjoint.h).
 
 #include <algorithm>
 #include <cstdint>
