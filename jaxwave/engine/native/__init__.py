@@ -140,7 +140,7 @@ def compiled_contacts(material, kernel, inputs, radius, mass, member_inverse_mas
         shapes = _shapes(kernel.terms, inputs, with_energy)[:len(RESULTS) - 1]
         d = derivatives.contact_tangents(arrays, linear, shapes, attributes(material, kernel, with_energy))
         d_strain = None if out[-1] is None else jnp.zeros_like(out[-1])
-        return out, _fields(kernel, derivatives.input_tangents(primals[1], tangents[1]), (*d, d_strain),
+        return out, _fields(kernel, derivatives.InputTangents(primals[1], tangents[1]), (*d, d_strain),
                             with_energy)
 
     return native(material, inputs, radius, mass, member_inverse_mass)

@@ -40,7 +40,7 @@ def linear_arguments(arrays: dict, primals, tangents, params_of) -> dict:
     """The tangents of the call's arguments ``arrays`` (by name), from the
     tangents of ``compiled_contacts``'s ``primals``: (0,) where a tangent is
     zero (the call skips it); ``params_of(material)`` gives the (7,) law."""
-    material, inputs, radius, mass, member_inverse_mass = primals
+    material, _, _, mass, _ = primals
     d_material, d_inputs, d_radius, d_mass, d_member = tangents
     empty = jnp.zeros((0,), arrays["position"].dtype)
     out = dict.fromkeys(LINEAR_ARGS, empty)
@@ -62,18 +62,14 @@ def linear_arguments(arrays: dict, primals, tangents, params_of) -> dict:
     return out
 
 
-class _Histories:
+class InputTangents:
     """The input histories' tangents, zeros where symbolic (for the fields a
-    call passes through)."""
+    call passes through): ``wall_history``, ``body_history``."""
 
     def __init__(self, inputs, tangents):
         for name in ("wall_history", "body_history"):
             primal, t = getattr(inputs, name), _dense(getattr(tangents, name, None))
             setattr(self, name, None if primal is None else (jnp.zeros_like(primal) if t is None else t))
-
-
-def input_tangents(inputs, tangents) -> _Histories:
-    return _Histories(inputs, tangents)
 
 
 def _tangent_call(*args, shapes, attributes):
