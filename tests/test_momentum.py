@@ -55,6 +55,7 @@ def test_a_weak_long_pulse_on_hertz_chains_arrives_at_the_linear_sound_speed():
     assert res.speed_below_top == pytest.approx(c, rel=0.025)
 
 
+@pytest.mark.slow   # a physics validation: a long pulse on the top of a seed column
 def test_a_strong_pulse_arrives_with_its_coherent_motion_where_its_energy_peaks(seed_top):
     # A 1 mm P pulse on a small granular column, bins of ~1.3 grain diameters:
     # where the peak-KE rule reaches a bin, the momentum lobe arrives within

@@ -229,6 +229,7 @@ def _result(process):
     return json.loads(stdout.strip().splitlines()[-1]), stderr
 
 
+@pytest.mark.slow   # three new processes, each compiling a pulse (the build's fallbacks: test_native_build.py)
 def test_a_run_on_either_kernel_agrees_and_a_missing_compiler_falls_back(tmp_path):
     """New processes, side by side: a run on the compiled kernel; the same run
     where no compiler works (an empty cache, so nothing built is found),
