@@ -4,8 +4,9 @@ For one pulse on one column, :func:`sensitivity` gives each observable of
 ``OBSERVABLES`` and its derivatives d obs / d ln mu and d obs / d ln E at
 the material, by forward mode through the traced run
 (:mod:`jaxwave.differentiable`, :func:`jaxwave.slopes.jacobian`): one pass
-carrying both tangents, nothing stored along the run. :func:`central_differences` gives the same slopes
-from forward runs on either side, the trend's slope where forward mode's
+carrying both tangents, nothing stored along the run.
+:func:`central_differences` gives the same slopes from forward runs on
+either side, the trend's slope where forward mode's
 point derivative is not. Over an ensemble, :func:`spread` gives each
 observable's packing-to-packing standard deviation (forward runs), and
 :func:`packings_needed` how many packings a measurement of one observable
